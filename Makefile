@@ -1,0 +1,33 @@
+# Every target creates .venv and installs the toolkit on first use.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+OUT ?= out
+
+.PHONY: install demo test bench lint clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	# exactly this pin: the CPU build on local disk (any other request pulls CUDA)
+	$(BIN)/python -m pip install -q torch==2.13.0
+	$(BIN)/python -m pip install -q -e ".[dev,dask]"
+	touch $(STAMP)
+
+install: $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/python -m gdbn.demo --out $(OUT)/demo
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q -p no:cacheprovider
+
+bench: $(STAMP)
+	$(BIN)/python -m benchmarks.run --out $(OUT)/bench
+
+lint: $(STAMP)
+	$(BIN)/ruff check gdbn models inference datasets tests benchmarks examples
+
+clean:
+	rm -rf $(VENV) $(OUT) build dist *.egg-info
