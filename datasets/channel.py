@@ -20,9 +20,8 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import torch
-from torch import Tensor
-
 from gdbn.datasets.scenario import Scenario
+from torch import Tensor
 
 __all__ = [
     "Channel",
@@ -371,7 +370,7 @@ class Channel:
 
 
 def scenario_generator(scenario: Scenario, stream: int = 0) -> torch.Generator:
-    """A torch generator seeded from the scenario's seed (and a stream index)."""
+    """Return a torch generator seeded from the scenario's seed and a stream index."""
     g = torch.Generator()
     g.manual_seed((int(scenario.seed) * 1_000_003 + int(stream)) % (2**63 - 1))
     return g

@@ -16,7 +16,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-
 from gdbn.datasets.scenario import Scenario, parse_scenario
 from gdbn.datasets.tour import distance_matrix, solve_tour
 
@@ -89,7 +88,8 @@ def random_scenario(
     for _ in range(100 * n_regions):
         if len(regions) == n_regions:
             break
-        p = rng.uniform([edge_margin_m, edge_margin_m], [width - edge_margin_m, height - edge_margin_m])
+        lo, hi = [edge_margin_m, edge_margin_m], [width - edge_margin_m, height - edge_margin_m]
+        p = rng.uniform(lo, hi)
         others = np.array(regions + [start])
         if np.min(np.linalg.norm(others - p, axis=1)) >= min_separation_m:
             regions.append(p)

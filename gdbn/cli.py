@@ -1,0 +1,152 @@
+"""The ``gdbn`` command line: the one face of the toolkit that sees every layer.
+
+Commands import their heavy dependencies (torch, pyro, pyarrow) inside the
+command body, so that ``gdbn scenario check`` rejects a bad file before torch
+is loaded. Every user error exits with code 2 and one message naming the
+field or option; nothing half-written is left on disk.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+app = typer.Typer(
+    name="gdbn",
+    help="Bayesian active inference with Generalized Dynamic Bayesian Networks.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+scenario_app = typer.Typer(help="Create and validate scenario files.", no_args_is_help=True)
+app.add_typer(scenario_app, name="scenario")
+
+EXIT_USAGE = 2
+
+
+def fail(message: str) -> None:
+    """Print ``message`` to stderr and exit with code 2 (bad input)."""
+    typer.echo(f"error: {message}", err=True)
+    raise typer.Exit(EXIT_USAGE)
+
+
+def _check_out_file(out: Path, suffixes: tuple[str, ...]) -> None:
+    if out.suffix.lower() not in suffixes:
+        fail(f"--out: expected a file ending in {' or '.join(suffixes)}, got {str(out)!r}")
+    parent = out.parent if str(out.parent) else Path(".")
+    if not parent.is_dir():
+        fail(f"--out: directory {str(parent)!r} does not exist")
+
+
+@scenario_app.command("random")
+def scenario_random(
+    regions: Annotated[int, typer.Option(help="Number of target regions N (1-200).")] = 10,
+    jammers: Annotated[int, typer.Option(help="Number of jammers J (0-50).")] = 3,
+    seed: Annotated[int, typer.Option(help="Seed (>= 0).")] = 0,
+    out: Annotated[Path, typer.Option(help="Output file (.json or .toml).")] = Path(
+        "scenario.json"
+    ),
+) -> None:
+    """Write a random scenario of the paper's setup (Section IV-A)."""
+    from gdbn.datasets.generator import random_scenario
+    from gdbn.datasets.scenario import ScenarioError, save_scenario
+
+    _check_out_file(out, (".json", ".toml"))
+    try:
+        scenario = random_scenario(regions, jammers, seed)
+    except (ValueError, ScenarioError) as exc:
+        fail(str(exc))
+    try:
+        save_scenario(scenario, out)
+    except OSError as exc:
+        fail(f"--out: cannot write {str(out)!r}: {exc.strerror or exc}")
+    typer.echo(
+        f"wrote {out}: {len(scenario.targets)} targets, {len(scenario.jammers)} jammers, "
+        f"seed {scenario.seed}"
+    )
+
+
+@scenario_app.command("check")
+def scenario_check(
+    file: Annotated[Path, typer.Argument(help="Scenario file (.json or .toml).")],
+) -> None:
+    """Validate a scenario file; exit 0 if valid, 2 listing every problem otherwise."""
+    from gdbn.datasets.scenario import ScenarioError, load_scenario
+
+    try:
+        scenario = load_scenario(file)
+    except ScenarioError as exc:
+        typer.echo(str(exc), err=True)
+        raise typer.Exit(EXIT_USAGE) from None
+    typer.echo(
+        f"{file}: valid scenario {scenario.name!r} (schema 1): {len(scenario.targets)} targets, "
+        f"{len(scenario.jammers)} jammers"
+    )
+
+
+@app.command("generate")
+def generate(
+    missions: Annotated[int, typer.Option(help="Number of missions K (>= 1).")],
+    out: Annotated[Path, typer.Option(help="Output dataset directory.")],
+    regions: Annotated[int, typer.Option(help="Regions per mission N (1-200).")] = 10,
+    jammers: Annotated[int, typer.Option(help="Jammers per mission J (0-50).")] = 3,
+    seed: Annotated[int, typer.Option(help="Seed (>= 0).")] = 0,
+    shard_size: Annotated[int, typer.Option(help="Missions per shard (>= 1).")] = 50,
+    workers: Annotated[
+        int | None, typer.Option(help="Worker processes (default: all cores; 1 = inline).")
+    ] = None,
+    scheduler: Annotated[
+        str | None, typer.Option(help="Dask scheduler address (needs the [dask] extra).")
+    ] = None,
+) -> None:
+    """Generate demonstration datasets D0/D1 (both hypotheses per mission)."""
+    if missions < 1:
+        fail(f"--missions: expected an integer >= 1, got {missions}")
+    if not 1 <= regions <= 200:
+        fail(f"--regions: expected an integer in [1, 200], got {regions}")
+    if not 0 <= jammers <= 50:
+        fail(f"--jammers: expected an integer in [0, 50], got {jammers}")
+    if seed < 0:
+        fail(f"--seed: expected an integer >= 0, got {seed}")
+    if shard_size < 1:
+        fail(f"--shard-size: expected an integer >= 1, got {shard_size}")
+    if workers is not None and workers < 1:
+        fail(f"--workers: expected an integer >= 1, got {workers}")
+    if workers is not None and scheduler is not None:
+        fail("--workers and --scheduler: give one or the other, not both")
+    if out.exists() and not out.is_dir():
+        fail(f"--out: {str(out)!r} exists and is not a directory")
+
+    from gdbn.datasets.generate import DatasetError, generate_dataset
+    from gdbn.datasets.storage import load_dataset
+
+    try:
+        path = generate_dataset(
+            out,
+            missions=missions,
+            regions=regions,
+            jammers=jammers,
+            seed=seed,
+            shard_size=shard_size,
+            workers=workers,
+            scheduler=scheduler,
+        )
+    except (DatasetError, ValueError) as exc:
+        fail(str(exc))
+    except OSError as exc:
+        fail(f"--out: cannot write to {str(out)!r}: {exc.strerror or exc}")
+    summary = load_dataset(path).summary()
+    typer.echo(json.dumps(summary, indent=2))
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app(prog_name="gdbn")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
