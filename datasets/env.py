@@ -29,6 +29,7 @@ from typing import Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
+
 from gdbn.datasets.scenario import Scenario
 
 __all__ = [
@@ -415,6 +416,8 @@ class UavJammingEnv(gym.Env):
         self._check_visits()
         sample = self.point_channel.at(self._x, self._y, 0)
         self._sinr_meas = self._measure(sample.sinr_db)
+        self._jammed_hist = [bool(sample.jammed.any())]
+        self._sinr_hist = [self._sinr_meas]
         self._started = True
         self._done = False
         obs = self._observation(0.0)
@@ -484,6 +487,8 @@ class UavJammingEnv(gym.Env):
 
         previous = self._sinr_meas
         self._sinr_meas = self._measure(sample.sinr_db)
+        self._jammed_hist.append(bool(sample.jammed.any()))
+        self._sinr_hist.append(self._sinr_meas)
         terminated = (
             self._n_live == 0
             and t >= self._last_appear
@@ -610,6 +615,23 @@ class UavJammingEnv(gym.Env):
         if not self._started:
             raise RuntimeError("trajectory: call reset() first")
         return np.array(self._traj, dtype=np.float64)
+
+    @property
+    def jammed_history(self) -> np.ndarray:
+        """True jammed flag (any jammer's gate) per trajectory point, shape (T + 1,).
+
+        For metrics and run records only; agents must not read it.
+        """
+        if not self._started:
+            raise RuntimeError("jammed_history: call reset() first")
+        return np.array(self._jammed_hist, dtype=bool)
+
+    @property
+    def sinr_history(self) -> np.ndarray:
+        """Measured SINR per trajectory point in dB, shape (T + 1,)."""
+        if not self._started:
+            raise RuntimeError("sinr_history: call reset() first")
+        return np.array(self._sinr_hist, dtype=np.float64)
 
     @property
     def position(self) -> np.ndarray:

@@ -6,11 +6,12 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from gymnasium.utils.env_checker import check_env
+
 from gdbn.datasets.channel import Channel
 from gdbn.datasets.env import ENV_ID, DiscreteHeadingWrapper, PointChannel, UavJammingEnv
 from gdbn.datasets.generator import random_scenario
 from gdbn.datasets.scenario import parse_scenario
-from gymnasium.utils.env_checker import check_env
 
 OBS_KEYS = {"position", "sinr_db", "dsinr_db", "live", "step"}
 INFO_KEYS = {
