@@ -671,6 +671,7 @@ class ExpertPlanner:
         self._demos: dict[int, Demonstration] = {}
         self._forbidden: np.ndarray | None = None
         self._true_channel = None
+        self._nominal_channel = None
 
     # ------------------------------------------------------------------ high level
 
@@ -1012,7 +1013,15 @@ class ExpertPlanner:
                 raise ValueError(f"{name}: expected 2 finite coordinates, got {p!r}")
         return self._plan_leg(a, b).poly.copy()
 
-    def _channel(self):
+    def _channel(self, hypothesis: int = 1):
+        # D0 holds demonstrations under nominal conditions (the paper's
+        # "Dataset 1"): the H0 flight is measured in the jammer-free world.
+        if hypothesis == 0:
+            if self._nominal_channel is None:
+                from gdbn.datasets.channel import Channel
+
+                self._nominal_channel = Channel(self.scenario.model_copy(update={"jammers": []}))
+            return self._nominal_channel
         if self._true_channel is None:
             from gdbn.datasets.channel import Channel
 
@@ -1022,8 +1031,10 @@ class ExpertPlanner:
     def demonstrate(self, hypothesis: int) -> Demonstration:
         """Fly the expert demonstration under one hypothesis.
 
-        Under H0 the H0 tour is flown with straight legs; under H1 the same
-        order is flown with evasive legs (:meth:`evasive_leg`).
+        Under H0 the H0 tour is flown with straight legs in the jammer-free
+        (nominal) world, so its SINR is the nominal one and its interference
+        zero; under H1 the same order is flown with evasive legs
+        (:meth:`evasive_leg`) in the true, jammed world.
 
         Returns
         -------
@@ -1070,7 +1081,7 @@ class ExpertPlanner:
             # the start point belongs to leg 0: label it like leg 0's first point
             jam_ids[0][0] = jam_ids[1][0]
         path = np.concatenate(chunks)
-        trace = self._channel().evaluate(path)
+        trace = self._channel(h).evaluate(path)
         sinr_db = trace.sinr_db.numpy().astype(np.float64)
         felt = trace.effective_interference_w.numpy().astype(np.float64)
         length = float(sum(_polyline_length(lg.poly) for lg in legs))

@@ -232,9 +232,13 @@ def check_structure(sc, demo: Demonstration):
         np.linalg.norm(np.diff(w, axis=0), axis=1).sum() for w in demo.waypoints
     )
     assert demo.length_m == pytest.approx(length)
-    trace = truth(sc, demo.path_xy)
+    # H0 is measured in the nominal (jammer-free) world, H1 in the true one
+    world = sc if demo.hypothesis == 1 else sc.model_copy(update={"jammers": []})
+    trace = truth(world, demo.path_xy)
     np.testing.assert_allclose(demo.sinr_db, trace.sinr_db.numpy())
     assert demo.feasible == bool((trace.sinr_db >= sc.channel.sinr_min_db).all())
+    if demo.hypothesis == 0:
+        assert demo.total_interference_w == 0.0
 
 
 def test_h0_flies_straight_legs_of_its_tour(seeded_demos):
@@ -268,8 +272,9 @@ def test_h1_has_zero_interference_and_keeps_sinr_floor(seeded_demos):
         assert not trace.any_jammed.any()
         assert bool((trace.sinr_db >= sc.channel.sinr_min_db).all())
         assert d1.feasible and d1.total_interference_w == 0.0
-        assert not d0.feasible  # the generator drops jammers on H0 legs
-        assert d1.objective <= d0.objective
+        assert d0.feasible  # H0 is the nominal world
+        # the generator drops jammers on H0 legs: the straight H0 path is jammed
+        assert truth(sc, d0.path_xy).any_jammed.any()
 
 
 def test_h1_length_within_three_percent_of_h0(seeded_demos):
@@ -309,7 +314,7 @@ def test_overlapping_disks_are_circumvented_as_a_union():
         [jammer(500, 300, radius_m=60.0), jammer(560, 340, radius_m=60.0), jammer(470, 380)],
     )
     d0, d1 = expert_demonstrations(sc)
-    assert not d0.feasible
+    assert truth(sc, d0.path_xy).any_jammed.any()
     trace = truth(sc, d1.path_xy)
     assert trace.total_interference_w.item() == 0.0 and d1.feasible
     check_structure(sc, d1)
@@ -327,7 +332,7 @@ def test_endpoint_inside_a_disk_is_flagged_and_completes():
     r = sc.jammers[0].radius_m
     assert len(bad) <= 2 * (r + 2) / sc.uav.step_m
     assert np.all(np.linalg.norm(d1.path_xy[bad] - [310.0, 390.0], axis=1) <= r)
-    assert d1.total_interference_w <= d0.total_interference_w
+    assert d1.total_interference_w <= truth(sc, d0.path_xy).total_interference_w.item()
 
 
 def test_enclosed_region_falls_back_to_fewest_violations():
@@ -344,7 +349,8 @@ def test_enclosed_region_falls_back_to_fewest_violations():
     assert not d1.feasible
     chord = 2 * math.sqrt(60.0**2 - (120.0 * math.sin(math.pi / 8)) ** 2)
     assert (d1.sinr_db < sc.channel.sinr_min_db).sum() <= 2 * (chord + 2 * 4.0) / sc.uav.step_m
-    assert (d1.sinr_db < sc.channel.sinr_min_db).sum() < (d0.sinr_db < sc.channel.sinr_min_db).sum()
+    straight = truth(sc, d0.path_xy).sinr_db.numpy()
+    assert (d1.sinr_db < sc.channel.sinr_min_db).sum() < (straight < sc.channel.sinr_min_db).sum()
 
 
 def test_tangent_paths_are_disk_free_and_no_longer_than_grid_paths():
@@ -427,7 +433,11 @@ def test_physical_model_never_worse_than_straight():
     d0, d1 = expert_demonstrations(sc)
     check_structure(sc, d1)
     np.testing.assert_array_equal(d1.order, d0.order)
-    assert d1.objective <= d0.objective * (1 + 1e-9)
+    tr = truth(sc, d0.path_xy)
+    straight = sc.objective.lambda_distance * d0.length_m + (
+        sc.objective.lambda_interference * tr.total_interference_w.item()
+    )
+    assert d1.objective <= straight * (1 + 1e-9)
 
 
 def test_moving_and_late_jammers_are_planned_at_step_zero():
