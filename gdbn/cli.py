@@ -95,7 +95,7 @@ def generate(
     regions: Annotated[int, typer.Option(help="Regions per mission N (1-200).")] = 10,
     jammers: Annotated[int, typer.Option(help="Jammers per mission J (0-50).")] = 3,
     seed: Annotated[int, typer.Option(help="Seed (>= 0).")] = 0,
-    shard_size: Annotated[int, typer.Option(help="Missions per shard (>= 1).")] = 50,
+    shard_size: Annotated[int, typer.Option(help="Missions per shard (>= 1).")] = 25,
     workers: Annotated[
         int | None, typer.Option(help="Worker processes (default: all cores; 1 = inline).")
     ] = None,
@@ -122,7 +122,8 @@ def generate(
         fail(f"--out: {str(out)!r} exists and is not a directory")
 
     from gdbn.datasets.generate import DatasetError, generate_dataset
-    from gdbn.datasets.storage import load_dataset
+    from gdbn.datasets.storage import DatasetWriteError, load_dataset
+    from gdbn.executors import TaskFailed
 
     try:
         path = generate_dataset(
@@ -136,6 +137,15 @@ def generate(
             scheduler=scheduler,
         )
     except (DatasetError, ValueError) as exc:
+        fail(str(exc))
+    except ImportError as exc:
+        fail(f"--scheduler: {exc}")
+    except ConnectionError as exc:
+        fail(f"--scheduler: cannot reach the Dask scheduler at {scheduler!r}: {exc}")
+    except TaskFailed as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(1) from None
+    except DatasetWriteError as exc:
         fail(str(exc))
     except OSError as exc:
         fail(f"--out: cannot write to {str(out)!r}: {exc.strerror or exc}")
