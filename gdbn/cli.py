@@ -153,6 +153,43 @@ def generate(
     typer.echo(json.dumps(summary, indent=2))
 
 
+@app.command("demo")
+def demo(
+    out: Annotated[Path, typer.Option(help="Working directory for the demo's files.")] = Path(
+        "out/demo"
+    ),
+    missions: Annotated[int, typer.Option(help="Training missions to generate.")] = 40,
+    seed: Annotated[int, typer.Option(help="Seed (>= 0).")] = 0,
+    workers: Annotated[int, typer.Option(help="Worker processes.")] = 2,
+) -> None:
+    """Run the main job end to end on a small problem.
+
+    Generates a demonstration dataset (N = 10 regions, J = 3 jammers, both
+    hypotheses) and prints its summary.
+    """
+    if missions < 1:
+        fail(f"--missions: expected an integer >= 1, got {missions}")
+    if seed < 0:
+        fail(f"--seed: expected an integer >= 0, got {seed}")
+    if workers < 1:
+        fail(f"--workers: expected an integer >= 1, got {workers}")
+    import time
+
+    from gdbn.datasets.generate import generate_dataset
+    from gdbn.datasets.storage import load_dataset
+
+    out.mkdir(parents=True, exist_ok=True)
+    data_dir = out / "data"
+    t0 = time.perf_counter()
+    typer.echo(f"[1/1] generating {missions} demonstration missions into {data_dir}")
+    generate_dataset(
+        data_dir, missions=missions, regions=10, jammers=3, seed=seed, workers=workers
+    )
+    summary = load_dataset(data_dir).summary()
+    typer.echo(json.dumps(summary, indent=2))
+    typer.echo(f"demo finished in {time.perf_counter() - t0:.1f} s")
+
+
 def main() -> None:
     """Console-script entry point."""
     app(prog_name="gdbn")
