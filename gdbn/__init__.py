@@ -42,4 +42,46 @@ def is_validation_enabled() -> bool:
     return _VALIDATION
 
 
-__all__ = ["__version__", "enable_validation", "is_validation_enabled"]
+# Public names of the framework, imported on first access so that ``import
+# gdbn`` stays free of torch (module-level __getattr__, PEP 562).
+_LAZY = {
+    "GDBN": "gdbn.base",
+    "generalized_state": "gdbn.base",
+    "GrowingNeuralGas": "gdbn.gng",
+    "NotFittedError": "gdbn._checks",
+    "TransitionTable": "gdbn.transitions",
+    "KalmanFilter": "gdbn.kalman",
+    "AttractorKalman": "gdbn.kalman",
+    "KalmanState": "gdbn.kalman",
+    "kalman_filter": "gdbn.kalman",
+    "MarkovJumpParticleFilter": "gdbn.mjpf",
+    "ParticleState": "gdbn.mjpf",
+    "StepInfo": "gdbn.mjpf",
+    "FilterRun": "gdbn.mjpf",
+    "kl_categorical": "gdbn.divergences",
+    "kl_gaussian": "gdbn.divergences",
+    "symmetric_kl": "gdbn.divergences",
+    "bhattacharyya_gaussian": "gdbn.divergences",
+    "bhattacharyya_categorical": "gdbn.divergences",
+    "diagnostic_message": "gdbn.divergences",
+    "check_gdbn": "gdbn.testing",
+}
+
+
+def __getattr__(name: str):
+    """Import a public name of the framework on first use."""
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'gdbn' has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
+
+
+__all__ = ["__version__", "enable_validation", "is_validation_enabled", *_LAZY]

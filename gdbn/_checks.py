@@ -82,7 +82,9 @@ def check_scalar(
     kinds = kind if isinstance(kind, tuple) else (kind,)
     if isinstance(value, bool) and bool not in kinds or not isinstance(value, kinds):
         expected = " or ".join(k.__name__ for k in kinds)
-        raise TypeError(f"{name} must be of type {expected}; got {value!r} ({type(value).__name__})")
+        raise TypeError(
+            f"{name} must be of type {expected}; got {value!r} ({type(value).__name__})"
+        )
     bad_low = low is not None and (value < low if include_low else value <= low)
     bad_high = high is not None and (value > high if include_high else value >= high)
     if bad_low or bad_high:
@@ -125,16 +127,21 @@ def check_array_2d(X: Any, name: str = "X", *, allow_nan: bool = False) -> np.nd
         arr = np.asarray(X, dtype=np.float64)
     except (TypeError, ValueError) as exc:
         raise ValueError(
-            f"{name} must be a numeric array of shape (n_samples, n_features); got {type(X).__name__}"
+            f"{name} must be a numeric array of shape (n_samples, n_features); "
+            f"got {type(X).__name__}"
         ) from exc
     if arr.ndim != 2:
         raise ValueError(
             f"{name} must be a 2-D array of shape (n_samples, n_features); got shape {arr.shape}"
         )
     if arr.shape[0] == 0 or arr.shape[1] == 0:
-        raise ValueError(f"{name} must have at least one sample and one feature; got shape {arr.shape}")
+        raise ValueError(
+            f"{name} must have at least one sample and one feature; got shape {arr.shape}"
+        )
     bad = np.isinf(arr) if allow_nan else ~np.isfinite(arr)
     if bad.any():
         what = "infinite" if allow_nan else "NaN or infinite"
-        raise ValueError(f"{name} must hold only finite values; got {int(bad.sum())} {what} entries")
+        raise ValueError(
+            f"{name} must hold only finite values; got {int(bad.sum())} {what} entries"
+        )
     return np.ascontiguousarray(arr)

@@ -16,6 +16,16 @@ settings.register_profile(
 settings.load_profile(os.environ.get("GDBN_HYPOTHESIS_PROFILE", "gdbn"))
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _one_torch_thread():
+    # Small per-step tensors: a second thread only adds contention (up to 80x
+    # slower filters on a busy 2-core machine), and CI runs on 2 cores.
+    import torch
+
+    torch.set_num_threads(1)
+    yield
+
+
 @pytest.fixture(autouse=True)
 def _validation():
     import gdbn
