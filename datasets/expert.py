@@ -96,8 +96,8 @@ def resample_polyline(poly: np.ndarray, step_m: float) -> np.ndarray:
     The points sit at arc lengths ``0, step_m, 2 step_m, ...`` along the
     polyline, followed by its last vertex (copied exactly). Only that last
     gap may be shorter than ``step_m`` (it lies in ``(1e-9 step_m, step_m]``:
-    a sample closer than that to the end is merged with it), so a leg lands
-    exactly on its target region.
+    a sample closer than that to the end is merged with it, unless it is the
+    start), so a leg lands exactly on its target region.
 
     Parameters
     ----------
@@ -123,7 +123,8 @@ def resample_polyline(poly: np.ndarray, step_m: float) -> np.ndarray:
     total = s[-1]
     n_full = int(math.floor(total / step_m))
     ts = np.arange(n_full + 1) * step_m
-    ts = ts[ts < total - _MERGE_TOL * step_m]
+    # the start is always kept, so even a (numerically) tiny polyline keeps both ends
+    ts = ts[(ts < total - _MERGE_TOL * step_m) | (ts == 0.0)]
     out = np.empty((len(ts) + 1, 2))
     out[:-1, 0] = np.interp(ts, s, verts[:, 0])
     out[:-1, 1] = np.interp(ts, s, verts[:, 1])
@@ -149,6 +150,7 @@ def _segment_samples(p0: np.ndarray, p1: np.ndarray, step_m: float):
     n_full = np.floor(length / step_m).astype(np.int64)
     # samples k * step for k = 0..n_full that are not merged with the endpoint
     n_inner = n_full + (length - n_full * step_m > _MERGE_TOL * step_m)
+    n_inner = np.maximum(n_inner, 1)  # the start is always a sample
     n_inner[length == 0] = 0
     counts = n_inner + 1
     segment = np.repeat(np.arange(len(p0)), counts)
@@ -200,6 +202,7 @@ def _gated_segment_interference(
     half = np.sqrt(np.maximum(field.radius_m[j_idx] ** 2 - ((rel**2).sum(-1) - along**2), 0.0))
     n_full = np.floor(length / step_m).astype(np.int64)
     n_inner = n_full + (length - n_full * step_m > _MERGE_TOL * step_m)
+    n_inner = np.maximum(n_inner, 1)  # the start is always a sample
     n_inner[length == 0] = 0
     # one spare sample on each side: the exact gate below decides, as in the full sweep
     k_lo = np.maximum(np.floor((along - half) / step_m).astype(np.int64) - 1, 0)

@@ -11,6 +11,7 @@ settings.register_profile(
     "gdbn",
     deadline=None,
     derandomize=True,  # CI runs must be reproducible
+    database=None,  # ...and a local example database must not make them differ
     suppress_health_check=[HealthCheck.too_slow],
 )
 settings.load_profile(os.environ.get("GDBN_HYPOTHESIS_PROFILE", "gdbn"))

@@ -82,11 +82,14 @@ def test_resample_polyline_properties(poly, step):
     assert out.ndim == 2 and out.shape[1] == 2
     np.testing.assert_array_equal(out[0], poly[0])
     np.testing.assert_array_equal(out[-1], poly[-1])
-    length = float(np.linalg.norm(np.diff(poly, axis=0), axis=1).sum()) if len(poly) > 1 else 0.0
+    # np.hypot, as the code: np.linalg.norm underflows to 0 for denormal gaps
+    length = float(np.hypot(*np.diff(poly, axis=0).T).sum()) if len(poly) > 1 else 0.0
     if length == 0.0:
         assert len(out) == 1
         return
-    n_inner = sum(1 for k in range(int(length / step) + 2) if k * step < length - 1e-9 * step)
+    n_inner = sum(
+        1 for k in range(int(length / step) + 2) if k == 0 or k * step < length - 1e-9 * step
+    )
     assert len(out) == n_inner + 1
     # a tiny step gives thousands of points: check an even subset against the walk
     for k in np.unique(np.linspace(1, len(out) - 2, 60).astype(int)) if len(out) > 2 else ():
