@@ -53,7 +53,6 @@ hypothesis ``h`` the region ``h{h}_order`` flown, the eq. (7) ``h{h}_tour``,
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 from collections.abc import Iterator, Sequence
@@ -64,6 +63,8 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
+
+from gdbn.bundle import sha256_file
 
 __all__ = [
     "DATASET_KIND",
@@ -102,15 +103,6 @@ class DatasetWriteError(OSError):
 def shard_name(index: int) -> str:
     """File name of shard ``index``, e.g. ``part-00003.parquet``."""
     return f"part-{index:05d}.parquet"
-
-
-def sha256_file(path: str | os.PathLike[str], chunk: int = 1 << 20) -> str:
-    """Hex sha256 of a file, read in chunks."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        while block := fh.read(chunk):
-            h.update(block)
-    return h.hexdigest()
 
 
 def shard_metadata(path: str | os.PathLike[str]) -> tuple[int, dict[str, str]]:

@@ -19,9 +19,10 @@ import shutil
 import tempfile
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import torch
+if TYPE_CHECKING:  # torch loads only when a bundle is read or written
+    import torch
 
 BUNDLE_SCHEMA_VERSION = 1
 MANIFEST = "manifest.json"

@@ -14,17 +14,6 @@ from gdbn._checks import NotFittedError
 from gdbn.base import GDBN, generalized_state
 from gdbn.transitions import TransitionTable
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # These tensors are tiny: intra-op threads only add contention, and on a
-    # busy machine their spinning made the example variant 80 times slower.
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
-
 f64 = torch.float64
 
 

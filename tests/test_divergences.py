@@ -17,16 +17,6 @@ from gdbn.divergences import (
 )
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # These tensors are tiny: intra-op threads only add contention, and on a
-    # busy machine their spinning made the example variant 80 times slower.
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
-
 def probability_vectors(k_min=2, k_max=6):
     # Non-negative weights with some exact zeros, normalised.
     weights = st.lists(

@@ -7,17 +7,6 @@ import torch
 
 from gdbn.testing import GDBNCheckError, check_gdbn
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # These tensors are tiny: intra-op threads only add contention, and on a
-    # busy machine their spinning made the example variant 80 times slower.
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
-
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "sensor_anomaly.py"
 
 
@@ -68,7 +57,6 @@ def test_check_gdbn_catches_a_broken_variant(example):
         def transition(self, state, t):
             import pyro
             import pyro.distributions as dist
-            import torch
 
             uniform = torch.full((self.n_letters_,), 1.0 / self.n_letters_, dtype=torch.float64)
             state["letter"] = pyro.sample(f"letter_{t}", dist.Categorical(probs=uniform))

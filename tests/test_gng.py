@@ -6,17 +6,6 @@ import torch
 
 from gdbn.gng import GrowingNeuralGas, NotFittedError, letter_statistics
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # These tensors are tiny: intra-op threads only add contention, and on a
-    # busy machine their spinning made the example variant 80 times slower.
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
-
 CENTRES = np.array([[0.0, 0.0], [10.0, 0.0], [0.0, 10.0], [10.0, 10.0], [5.0, 5.0]])
 
 

@@ -13,17 +13,6 @@ from gdbn.kalman import (
     kalman_update,
 )
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # These tensors are tiny: intra-op threads only add contention, and on a
-    # busy machine their spinning made the example variant 80 times slower.
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
-
 f64 = torch.float64
 
 

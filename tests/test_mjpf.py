@@ -9,17 +9,6 @@ from gdbn.kalman import KalmanFilter, kalman_filter
 from gdbn.mjpf import MarkovJumpParticleFilter, systematic_resample
 from gdbn.transitions import TransitionTable
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # These tensors are tiny: intra-op threads only add contention, and on a
-    # busy machine their spinning made the example variant 80 times slower.
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
-
 f64 = torch.float64
 P = torch.tensor([[0.80, 0.15, 0.05], [0.10, 0.70, 0.20], [0.30, 0.30, 0.40]], dtype=f64)
 PI = torch.tensor([0.5, 0.3, 0.2], dtype=f64)

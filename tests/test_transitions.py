@@ -5,17 +5,6 @@ import torch
 from gdbn._checks import NotFittedError
 from gdbn.transitions import TransitionTable, run_lengths, sample_categorical
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # These tensors are tiny: intra-op threads only add contention, and on a
-    # busy machine their spinning made the example variant 80 times slower.
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
-
 P = torch.tensor([[0.80, 0.15, 0.05], [0.10, 0.70, 0.20], [0.30, 0.30, 0.40]], dtype=torch.float64)
 PI = torch.tensor([0.5, 0.3, 0.2], dtype=torch.float64)
 
