@@ -153,6 +153,93 @@ def generate(
     typer.echo(json.dumps(summary, indent=2))
 
 
+@app.command("train")
+def train(
+    data: Annotated[Path, typer.Option(help="Dataset directory written by `gdbn generate`.")],
+    out: Annotated[Path, typer.Option(help="Model bundle directory to write.")],
+    seed: Annotated[int, typer.Option(help="Seed of every dictionary (>= 0).")] = 0,
+) -> None:
+    """Fit the world model (Dictionaries 1-3) and write a model bundle."""
+    if seed < 0:
+        fail(f"--seed: expected an integer >= 0, got {seed}")
+    if not data.is_dir():
+        fail(f"--data: {str(data)!r} is not a dataset directory")
+    if out.exists() and not out.is_dir():
+        fail(f"--out: {str(out)!r} exists and is not a directory")
+    import time
+
+    from gdbn.bundle import BundleError
+    from gdbn.datasets.storage import DatasetError
+    from gdbn.models.world import WorldModel
+
+    t0 = time.perf_counter()
+    try:
+        model = WorldModel.fit(
+            data, random_state=seed, progress=lambda m: typer.echo(f"  {m}", err=True)
+        )
+        path = model.save(out)
+    except DatasetError as exc:
+        fail(f"--data: {exc}")
+    except BundleError as exc:
+        fail(f"--out: {exc}")
+    except OSError as exc:
+        fail(f"--out: cannot write {str(out)!r}: {exc.strerror or exc}")
+    typer.echo(
+        json.dumps(
+            {"model": str(path), "seconds": round(time.perf_counter() - t0, 2),
+             "fit_seconds": model.training_["fit_seconds"]},
+            indent=2,
+        )
+    )
+
+
+POLICIES = ("expert", "unaware", "qlearning")
+
+
+@app.command("fly")
+def fly(
+    scenario: Annotated[Path, typer.Option(help="Scenario file (.json or .toml).")],
+    out: Annotated[Path, typer.Option(help="Run record to write (.json).")],
+    policy: Annotated[str, typer.Option(help=f"One of {', '.join(POLICIES)}.")] = "expert",
+    plot: Annotated[Path | None, typer.Option(help="Fig. 3-style plot (.png).")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of stochastic policies (>= 0).")] = 0,
+) -> None:
+    """Fly one mission with a policy and write its run record (schema 1)."""
+    from gdbn.datasets.scenario import ScenarioError, load_scenario
+
+    if policy not in POLICIES:
+        fail(f"--policy: expected one of {', '.join(POLICIES)}, got {policy!r}")
+    if seed < 0:
+        fail(f"--seed: expected an integer >= 0, got {seed}")
+    _check_out_file(out, (".json",))
+    if plot is not None:
+        _check_out_file(plot, (".png",))
+    try:
+        sc = load_scenario(scenario)
+    except ScenarioError as exc:
+        typer.echo(str(exc), err=True)
+        raise typer.Exit(EXIT_USAGE) from None
+    if policy == "qlearning":
+        from gdbn.inference.qlearning import fly_qlearning
+
+        record = fly_qlearning(sc, random_state=seed)
+    else:
+        from gdbn.inference.baselines import fly_expert, fly_unaware
+
+        record = fly_expert(sc) if policy == "expert" else fly_unaware(sc)
+    record.save(out)
+    if plot is not None:
+        from gdbn.inference.plots import plot_run
+
+        plot_run(record, sc, plot)
+    summary = {
+        k: getattr(record, k)
+        for k in ("policy", "scenario", "complete", "path_length_m", "completion_time_s",
+                  "total_interference_w", "jammed_steps", "wall_time_s")
+    }
+    typer.echo(json.dumps(summary, indent=2))
+
+
 @app.command("demo")
 def demo(
     out: Annotated[Path, typer.Option(help="Working directory for the demo's files.")] = Path(

@@ -1,0 +1,68 @@
+"""Reference policies flown through the environment: the expert and the unaware tour.
+
+This module owns the two yardsticks every evaluation compares against: the
+full-knowledge expert (the H1 demonstration of :mod:`gdbn.datasets.expert`,
+which sees the true jammers) and the jammer-unaware H0 tour (straight legs of
+the nominal 2-opt tour). Both are flown step by step in
+:class:`~gdbn.datasets.env.UavJammingEnv` and reported as a schema-1
+:class:`~gdbn.inference.records.RunRecord`, so their metrics are computed
+exactly like the agent's.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from gdbn.datasets.env import UavJammingEnv
+from gdbn.datasets.expert import ExpertPlanner
+from gdbn.datasets.scenario import Scenario
+from gdbn.inference.records import RunRecord, record_from_env
+
+__all__ = ["fly_expert", "fly_path", "fly_unaware"]
+
+
+def fly_path(env: Any, path_xy: np.ndarray) -> None:
+    """Fly a polyline point by point until the episode ends.
+
+    Parameters
+    ----------
+    env : UavJammingEnv
+        Freshly reset.
+    path_xy : ndarray of shape (T, 2)
+        Points at most ``step_m`` apart (a resampled expert path); the first is
+        the current position.
+    """
+    base = env.unwrapped
+    for point in path_xy[1:]:
+        while np.hypot(*(base.position - point)) > 1e-9:
+            _, _, terminated, truncated, _ = env.step(base.action_towards(point))
+            if terminated or truncated:
+                return
+
+
+def _fly_demo(scenario: Scenario, hypothesis: int, policy: str) -> RunRecord:
+    t0 = time.perf_counter()
+    demo = ExpertPlanner(scenario).demonstrate(hypothesis)
+    env = UavJammingEnv(scenario)
+    env.reset(seed=int(scenario.seed))
+    fly_path(env, demo.path_xy)
+    return record_from_env(
+        env,
+        policy=policy,
+        sinr_db=[float(v) for v in env.sinr_history],
+        wall_time_s=time.perf_counter() - t0,
+        extra={"order": [int(i) for i in demo.order]},
+    )
+
+
+def fly_expert(scenario: Scenario) -> RunRecord:
+    """Fly the full-knowledge expert (the H1 demonstration) through the environment."""
+    return _fly_demo(scenario, 1, "expert")
+
+
+def fly_unaware(scenario: Scenario) -> RunRecord:
+    """Fly the jammer-unaware H0 tour (straight legs) through the environment."""
+    return _fly_demo(scenario, 0, "unaware")
