@@ -24,6 +24,8 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q -p no:cacheprovider
 
 bench: $(STAMP)
+	# LKH-3 (elkai) is optional: without it the 50-region tour gap is reported as unavailable
+	$(BIN)/python -m pip install -q "elkai>=2.0" || echo "elkai not installable: no LKH-3 gap"
 	$(BIN)/python -m benchmarks.run --out $(OUT)/bench
 
 lint: $(STAMP)

@@ -16,7 +16,16 @@ import sys
 import time
 from pathlib import Path
 
-SUITES = ["expert", "generate", "qlearning", "world_model", "agent", "calibration", "evaluate"]
+SUITES = [
+    "expert",
+    "generate",
+    "world_model",
+    "plan_dictionary",
+    "motion_dictionary",
+    "signal_dictionary",
+    "localisation",
+    "qlearning",
+]
 
 
 def _machine() -> dict:
