@@ -1,0 +1,469 @@
+"""The online Bayesian active inference agent (Section III-C).
+
+This module owns :class:`ActiveInferenceAgent`, which flies a new mission with
+only the fitted :class:`~gdbn.models.world.WorldModel`, the mission
+information (targets, CBS, channel parameters) and its own SINR observations.
+One loop ties the paper's four stages together:
+
+1. **plan** - Dictionary 1 picks the region order ``w* = argmin A(w)``
+   (eq. 17) over a bounded candidate set (model samples, 2-opt / relocation
+   neighbours of the current plan, all preserving the flown prefix); the UAV
+   re-plans when a target appears or vanishes and when a jammer estimate
+   changes a leg's cost;
+2. **detect** - Dictionary 3's streaming detector turns the SINR stream into
+   the per-step abnormality A_t^sig (eq. 18) and raises detections;
+3. **localise** - a Pyro particle system per jammer
+   (:class:`~gdbn.inference.localisation.JammerLocaliser`) gives theta*
+   (eqs. 19-20) and the weighted posterior;
+4. **move** - Dictionary 2's token of theta*'s type supplies candidate
+   evasive paths for the current leg; the one of least expected cost under
+   the posterior (expected exposure inside the disks, weighted as in
+   objective (5), plus length: the geometric form of eq. 21 under the gated
+   model) is executed through the Kalman attractor (eq. 14). Legs with no
+   jammer estimate near them fly the nominal word (straight).
+
+The agent never reads the scenario's jammers: it builds its own view of the
+world from the scenario with the jammer list removed.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+import torch
+
+from gdbn.datasets.env import PointChannel, UavJammingEnv
+from gdbn.datasets.scenario import Scenario
+from gdbn.inference.localisation import JammerLocaliser
+from gdbn.inference.records import RunRecord, record_from_env
+from gdbn.models.motion import path_risk
+
+__all__ = ["ActiveInferenceAgent"]
+
+
+class ActiveInferenceAgent:
+    """Fly missions by Bayesian active inference over a fitted world model.
+
+    Parameters
+    ----------
+    world_model : WorldModel
+        Fitted Dictionaries 1-3.
+    n_particles : int
+        Particles per jammer tracker.
+    n_plan_samples : int
+        Orders drawn from Dictionary 1's Pyro model per (re-)planning.
+    plan_rounds : int
+        Descent rounds of :meth:`PlanDictionary.select_plan`; with the samples
+        and the current plan's neighbours this bounds the candidates scored
+        per planning to about ``n_plan_samples + (1 + plan_rounds) * 3 M^2 / 2``
+        for ``M`` nodes.
+    scales : tuple of float
+        Lateral scalings of the motion words (safety margins against an
+        uncertain jammer position).
+    replan_every : int
+        While a jammer posterior is being updated, re-select the evasive word
+        at most every this many steps (immediately on a new jammer).
+    seed : int
+        Seed of the particle systems and the plan samples.
+    """
+
+    def __init__(
+        self,
+        world_model: Any,
+        *,
+        n_particles: int = 1000,
+        n_plan_samples: int = 16,
+        plan_rounds: int = 2,
+        scales: tuple[float, ...] = (1.05, 1.2, 1.4, 1.7),
+        replan_every: int = 4,
+        seed: int = 0,
+    ):
+        self.world_model = world_model
+        self.n_particles = n_particles
+        self.n_plan_samples = n_plan_samples
+        self.plan_rounds = plan_rounds
+        self.scales = tuple(scales)
+        self.replan_every = replan_every
+        self.seed = seed
+
+    # ------------------------------------------------------------------ fly
+
+    def fly(self, source: Scenario | Any) -> RunRecord:
+        """Fly one mission and return its run record.
+
+        Parameters
+        ----------
+        source : Scenario or UavJammingEnv
+            The mission. From an environment only what it exposes is used
+            (positions, SINR observations, live targets) plus the mission
+            information without jammers.
+
+        Returns
+        -------
+        RunRecord
+            With ``policy="bai"``, the detections, theta* of every tracked
+            jammer and, in ``extra["posterior"]``, the particles, log-weights
+            and update history for :func:`~gdbn.inference.diagnostics.to_inference_data`.
+        """
+        t0 = time.perf_counter()
+        if isinstance(source, Scenario):
+            env = UavJammingEnv(source)
+            scenario = source
+        else:
+            env = source
+            scenario = env.unwrapped.scenario
+        known = scenario.model_copy(update={"jammers": []})  # what the UAV may know
+        obs, _ = env.reset(seed=int(scenario.seed))
+        run = _Flight(self, env, known)
+        run.loop(obs)
+        extra = {
+            "order": run.flown_order,
+            "plans": run.n_plans,
+            "candidates_scored": run.candidates_scored,
+            "posterior": run.posterior_dump(),
+            "abnormality": [None if not math.isfinite(a) else float(a) for a in run.abnormality],
+        }
+        return record_from_env(
+            env,
+            policy="bai",
+            sinr_db=run.sinr_db,
+            wall_time_s=time.perf_counter() - t0,
+            jammer_estimates=run.jammer_estimates(),
+            detections=run.detections,
+            dropped_observations=run.dropped,
+            extra=extra,
+        )
+
+
+class _Flight:
+    """State of one flight (kept apart so an agent can fly many missions)."""
+
+    def __init__(self, agent: ActiveInferenceAgent, env: Any, known: Scenario):
+        wm = agent.world_model
+        self.agent = agent
+        self.env = env
+        self.base = env.unwrapped
+        self.known = known
+        self.plan_dict, self.motion, self.signal = wm.plan, wm.motion, wm.signal
+        tokens = [t for t in self.motion.tokens if t[0] > 0]
+        radii = sorted({float(r) for r, _ in tokens}) or [50.0]
+        powers = sorted({float(p) for _, p in tokens}) or [0.2, 0.5, 1.0]
+        self.detector = self.signal.detector()
+        self.localiser = JammerLocaliser(
+            known,
+            n_particles=agent.n_particles,
+            radius_prior_m=radii,
+            power_prior_w=powers,
+            seed=agent.seed,
+        )
+        self._point = PointChannel(known)  # jammer-free: the nominal SINR map
+        self.step_m = float(known.uav.step_m)
+        self.altitude_m = float(known.uav.altitude_m)
+        self.metres_per_watt = known.objective.lambda_interference / max(
+            known.objective.lambda_distance, 1e-12
+        )
+        self.home = np.asarray(self.base.start_xy, dtype=np.float64)
+        self.targets = np.asarray(self.base.targets_xy, dtype=np.float64)
+        self.visited: list[int] = []
+        self.plan: list[int] = []  # remaining target indices in order
+        self.queue: list[np.ndarray] = []
+        self.goal: np.ndarray | None = None
+        self.goal_target: int | None = None
+        self.sinr_db: list[float | None] = []
+        self.abnormality: list[float] = []
+        self.detections: list[dict] = []
+        self.dropped = 0
+        self.n_plans = 0
+        self.candidates_scored = 0
+        self.flown_order: list[int] = []
+        self._last_evasion_step = -(10**9)
+        self._evading = False
+        self._estimate_version = 0
+        self._planned_version = 0
+        self.jammed_now = False
+        self.last_clear: np.ndarray | None = None
+
+    # ------------------------------------------------------------- planning
+
+    def _live(self, obs: dict) -> list[int]:
+        return [int(i) for i in np.flatnonzero(np.asarray(obs["live"]) > 0)]
+
+    def _select_plan(self, live: list[int]) -> None:
+        """Order the live targets by eq. (17), keeping the flown prefix."""
+        remaining = [i for i in live if i not in self.visited]
+        if len(remaining) <= 1:
+            self.plan = remaining
+            return
+        nodes = [*self.visited, *remaining]  # target indices, node k + 1
+        points = np.vstack([self.home, self.targets[nodes]])
+        prefix = list(range(len(self.visited) + 1))
+        current = None
+        if self.plan and set(self.plan) == set(remaining):
+            pos = {t: k + 1 for k, t in enumerate(nodes)}
+            current = prefix + [pos[t] for t in self.plan]
+        extra = self._edge_extra_cost(points)
+        sel = self.plan_dict.select_plan(
+            points,
+            n_samples=self.agent.n_plan_samples,
+            current=current,
+            prefix=prefix,
+            edge_extra_cost=extra,
+            max_rounds=self.agent.plan_rounds,
+            seed=self.agent.seed + self.n_plans,
+        )
+        self.n_plans += 1
+        self.candidates_scored += int(sel.n_scored)
+        order = [int(k) for k in sel.order.tolist()]
+        self.plan = [nodes[k - 1] for k in order[len(prefix) :]]
+        self._planned_version = self._estimate_version
+
+    def _edge_extra_cost(self, points: np.ndarray) -> np.ndarray | None:
+        """Return the expected detour (m) of every edge around the estimated jammers."""
+        ests = self.localiser.estimates()
+        if not ests:
+            return None
+        n = len(points)
+        extra = np.zeros((n, n))
+        for e in ests:
+            c = np.asarray(e["position"], dtype=np.float64)
+            r = float(e["radius_m"])
+            for a in range(n):
+                for b in range(a + 1, n):
+                    d = _segment_distance(c, points[a], points[b])
+                    if d < r:
+                        # going around a disk the segment cuts at offset d costs
+                        # about the arc minus the chord
+                        half = math.sqrt(max(r * r - d * d, 0.0))
+                        theta = math.acos(min(max(d / r, -1.0), 1.0))
+                        detour = 2.0 * (r * 1.05) * theta - 2.0 * half
+                        extra[a, b] = extra[b, a] = extra[a, b] + max(detour, 0.0) + 1.0
+        return extra
+
+    # -------------------------------------------------------------- motion
+
+    def _set_goal(self) -> None:
+        if self.plan:
+            self.goal_target = self.plan[0]
+            self.goal = self.targets[self.goal_target]
+        else:
+            self.goal_target = None
+            self.goal = self.home
+        self._plan_leg()
+
+    def _plan_leg(self) -> None:
+        """Choose the current leg's path: nominal, or the least risky evasive word."""
+        pos = np.asarray(self.base.position, dtype=np.float64)
+        goal = self.goal
+        threats = self._threats(pos, goal)
+        if not threats:
+            self._evading = False
+            self.queue = [goal.copy()]
+            return
+        self._evading = True
+        candidates: list[np.ndarray] = [np.stack([pos, goal])]
+        # Inside a disk the cheapest exit is often straight back out: also try
+        # every word from the last clear point, reached by retracing the path.
+        starts = [(pos, None)]
+        if self.jammed_now and self.last_clear is not None:
+            starts.append((self.last_clear, np.stack([pos, self.last_clear])))
+        for k, est in threats:
+            token = self.motion.nearest_token(float(est["radius_m"]), float(est["power_w"]))
+            hyps = [m["position"] for m in self.localiser.posterior_modes(k)]
+            hyps.append(est["position"])
+            for origin, lead in starts:
+                cand = self.motion.candidate_paths(
+                    token,
+                    origin,
+                    goal,
+                    np.asarray(hyps, dtype=np.float64),
+                    from_xy=origin,
+                    scales=self.agent.scales,
+                    radius_m=float(est["radius_m"]),
+                )
+                for path in cand.paths.numpy():
+                    candidates.append(path if lead is None else np.vstack([lead, path[1:]]))
+        if len(threats) > 1:
+            J = np.asarray([e["position"] for _, e in threats], dtype=np.float64)
+            R = np.asarray([e["radius_m"] for _, e in threats], dtype=np.float64)
+            P = np.asarray([e["power_w"] for _, e in threats], dtype=np.float64)
+            for s in self.agent.scales:
+                candidates.append(self.motion.plan_leg(pos, goal, J, R * s, P).numpy())
+        self.candidates_scored += len(candidates)
+        lengths = np.array([_polyline_length(c) for c in candidates])
+        cost = lengths.copy()
+        padded = _pad(candidates)
+        for k, est in threats:
+            parts, logw = self.localiser.posterior(k)
+            w = torch.softmax(logw, 0)
+            risk = path_risk(padded, parts["jammer_xy"], w, parts["radius_m"])
+            watts_per_m = float(est["power_w"]) / (self.altitude_m**2) / self.step_m
+            cost = cost + risk.exposure_m.numpy() * watts_per_m * self.metres_per_watt
+        best = candidates[int(np.argmin(cost))]
+        executed = self.motion.execute(
+            torch.as_tensor(best), torch.as_tensor(pos), step_m=self.step_m
+        )
+        pts = executed.positions.numpy()
+        n = int(executed.n_steps)
+        self.queue = [p for p in pts[1 : n + 1]] + [goal.copy()]
+        self._last_evasion_step = int(self.base._step)
+
+    def _threats(self, pos: np.ndarray, goal: np.ndarray) -> list[tuple[int, dict]]:
+        out = []
+        for est in self.localiser.estimates():
+            c = np.asarray(est["position"], dtype=np.float64)
+            spread = math.sqrt(max(np.trace(np.asarray(est["position_cov"])), 0.0))
+            reach = float(est["radius_m"]) + 2.0 * spread + 2.0 * self.step_m
+            if _segment_distance(c, pos, goal) <= reach:
+                out.append((int(est["tracker"]), est))
+        return out
+
+    # ----------------------------------------------------------------- loop
+
+    def loop(self, obs: dict) -> None:
+        live = self._live(obs)
+        self._observe(obs, heading=None)
+        self._select_plan(live)
+        self._set_goal()
+        while True:
+            pos = np.asarray(self.base.position)
+            while self.queue and np.hypot(*(self.queue[0] - pos)) < 1e-9:
+                self.queue.pop(0)
+            if not self.queue:
+                self.queue = [self.goal.copy()]
+            target_point = self.queue[0]
+            action = self.base.action_towards(target_point)
+            heading = action / max(np.hypot(*action), 1e-12)
+            obs, _, terminated, truncated, info = self.env.step(action)
+            if terminated or truncated:
+                self._observe(obs, heading)
+                break
+            new_jammer = self._observe(obs, heading)
+            reached = self._reached(info)
+            live_now = self._live(obs)
+            step = int(self.base._step)
+            if reached or set(live_now) != set(live):
+                live = live_now
+                self._select_plan(live)
+                self._set_goal()
+            elif new_jammer or (
+                self._estimate_version != self._planned_version
+                and step - self._last_evasion_step >= self.agent.replan_every
+            ):
+                if new_jammer:
+                    self._select_plan(live)  # a new jammer may change leg costs
+                    self._set_goal()
+                else:
+                    self._plan_leg()
+                    self._planned_version = self._estimate_version
+
+    def _reached(self, info: dict) -> bool:
+        visited = list(info.get("visited", ()))
+        if len(visited) > len(self.visited):
+            for t in visited[len(self.visited) :]:
+                self.visited.append(int(t))
+                self.flown_order.append(int(t))
+                if t in self.plan:
+                    self.plan.remove(t)
+            return True
+        return False
+
+    def _observe(self, obs: dict, heading: Any) -> bool:
+        """Feed one observation to the detector and the localiser; True on a new jammer."""
+        z = float(np.asarray(obs["sinr_db"]).reshape(-1)[0])
+        pos = np.asarray(obs["position"], dtype=np.float64)
+        step = int(np.asarray(obs["step"]).reshape(-1)[0])
+        if not math.isfinite(z):
+            self.dropped += 1
+            self.sinr_db.append(None)
+            self.abnormality.append(math.nan)
+            return False
+        self.sinr_db.append(z)
+        # the UAV knows the nominal SINR of every position (mission information)
+        self.jammed_now = z < float(self._nominal_db(pos)) - self.localiser.jam_threshold_db
+        if not self.jammed_now:
+            self.last_clear = pos.copy()
+        info = self.detector.step(z)
+        self.abnormality.append(float(info.abnormality))
+        if info.onset:
+            self.detections.append({"step": step, "position": [float(pos[0]), float(pos[1])]})
+        events = self.localiser.observe(pos, z, step, heading=heading)
+        new = False
+        for e in events:
+            if e["event"] == "spawn":
+                new = True
+            if e["event"] in ("spawn", "update", "merge"):
+                self._estimate_version += 1
+        return new
+
+    def _nominal_db(self, pos: np.ndarray) -> float:
+        signal = self._point.signal_w(float(pos[0]), float(pos[1]))
+        return 10.0 * math.log10(signal / self._point.noise_w)
+
+    # -------------------------------------------------------------- outputs
+
+    def jammer_estimates(self) -> list[dict]:
+        out = []
+        for e in self.localiser.estimates(flush=True):
+            cov = np.asarray(e["position_cov"], dtype=np.float64)
+            out.append(
+                {
+                    "position": (float(e["position"][0]), float(e["position"][1])),
+                    "radius_m": float(e["radius_m"]),
+                    "power_w": float(e["power_w"]),
+                    "position_cov": tuple(tuple(float(v) for v in row) for row in cov),
+                }
+            )
+        return out
+
+    def posterior_dump(self) -> dict:
+        trackers = []
+        for e in self.localiser.estimates():
+            k = int(e["tracker"])
+            parts, logw = self.localiser.posterior(k)
+            trackers.append(
+                {
+                    "tracker": k,
+                    "xy": parts["jammer_xy"].tolist(),
+                    "radius_m": parts["radius_m"].tolist(),
+                    "power_w": parts["power_w"].tolist(),
+                    "log_weights": logw.tolist(),
+                    "history": [
+                        {
+                            "step": int(h["step"]),
+                            "mean": [float(v) for v in np.asarray(h["mean"]).reshape(-1)],
+                            "ess": float(h["ess"]),
+                        }
+                        for h in self.localiser.history
+                        if int(h["tracker"]) == k
+                    ],
+                }
+            )
+        return {"trackers": trackers, "n_skipped": int(self.localiser.n_skipped_)}
+
+
+def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    ab = b - a
+    L2 = float(ab @ ab)
+    u = 0.0 if L2 == 0 else min(max(float((p - a) @ ab) / L2, 0.0), 1.0)
+    return float(np.hypot(*(p - (a + u * ab))))
+
+
+def _polyline_length(poly: np.ndarray) -> float:
+    return float(np.hypot(*np.diff(poly, axis=0).T).sum()) if len(poly) > 1 else 0.0
+
+
+def _pad(polys: list[np.ndarray]) -> torch.Tensor:
+    """Stack polylines of different lengths, resampled to a common count of points."""
+    n = max(len(p) for p in polys)
+    n = max(n, 2)
+    out = np.empty((len(polys), n, 2))
+    for i, p in enumerate(polys):
+        seg = np.hypot(*np.diff(p, axis=0).T)
+        s = np.concatenate([[0.0], np.cumsum(seg)])
+        t = np.linspace(0.0, s[-1], n)
+        out[i, :, 0] = np.interp(t, s, p[:, 0])
+        out[i, :, 1] = np.interp(t, s, p[:, 1])
+    return torch.from_numpy(out)
