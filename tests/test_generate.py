@@ -91,6 +91,13 @@ class KillFirstWorkerFactory:
                 future = submit(fn, *args, **kwargs)
                 if not getattr(pool, "_sabotaged", False):
                     pool._sabotaged = True
+                    # Kill a worker only once it is up and working: a SIGKILL
+                    # during forkserver start-up can wedge the pool's manager
+                    # thread (a CPython limitation), which is not what we test.
+                    deadline = time.monotonic() + 30.0
+                    while not future.running() and time.monotonic() < deadline:
+                        time.sleep(0.01)
+                    time.sleep(0.3)
                     os.kill(next(iter(pool._processes)), signal.SIGKILL)
                 return future
 
@@ -99,6 +106,7 @@ class KillFirstWorkerFactory:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(180)
 def test_dying_worker_is_retried_and_reported(small_dataset, tmp_path, caplog):
     factory = KillFirstWorkerFactory()
     with caplog.at_level("WARNING", logger="gdbn.datasets.generate"):
