@@ -193,7 +193,7 @@ def train(
     )
 
 
-POLICIES = ("expert", "unaware", "qlearning")
+POLICIES = ("bai", "expert", "unaware", "qlearning")
 
 
 @app.command("fly")
@@ -203,6 +203,9 @@ def fly(
     policy: Annotated[str, typer.Option(help=f"One of {', '.join(POLICIES)}.")] = "expert",
     plot: Annotated[Path | None, typer.Option(help="Fig. 3-style plot (.png).")] = None,
     seed: Annotated[int, typer.Option(help="Seed of stochastic policies (>= 0).")] = 0,
+    model: Annotated[
+        Path | None, typer.Option(help="World-model bundle (required for --policy bai).")
+    ] = None,
 ) -> None:
     """Fly one mission with a policy and write its run record (schema 1)."""
     from gdbn.datasets.scenario import ScenarioError, load_scenario
@@ -214,12 +217,24 @@ def fly(
     _check_out_file(out, (".json",))
     if plot is not None:
         _check_out_file(plot, (".png",))
+    if policy == "bai" and model is None:
+        fail("--model: required with --policy bai (a bundle written by `gdbn train`)")
     try:
         sc = load_scenario(scenario)
     except ScenarioError as exc:
         typer.echo(str(exc), err=True)
         raise typer.Exit(EXIT_USAGE) from None
-    if policy == "qlearning":
+    if policy == "bai":
+        from gdbn.bundle import BundleError
+        from gdbn.inference.agent import ActiveInferenceAgent
+        from gdbn.models.world import WorldModel
+
+        try:
+            world = WorldModel.load(model)
+        except BundleError as exc:
+            fail(f"--model: {exc}")
+        record = ActiveInferenceAgent(world, seed=seed).fly(sc)
+    elif policy == "qlearning":
         from gdbn.inference.qlearning import fly_qlearning
 
         record = fly_qlearning(sc, random_state=seed)
@@ -245,14 +260,17 @@ def demo(
     out: Annotated[Path, typer.Option(help="Working directory for the demo's files.")] = Path(
         "out/demo"
     ),
-    missions: Annotated[int, typer.Option(help="Training missions to generate.")] = 40,
+    missions: Annotated[int, typer.Option(help="Training missions to generate.")] = 200,
     seed: Annotated[int, typer.Option(help="Seed (>= 0).")] = 0,
     workers: Annotated[int, typer.Option(help="Worker processes.")] = 2,
 ) -> None:
     """Run the main job end to end on a small problem.
 
     Generates a demonstration dataset (N = 10 regions, J = 3 jammers, both
-    hypotheses) and prints its summary.
+    hypotheses), trains the world model, and flies a new jammed mission (seed
+    disjoint from training) with the active-inference agent, the expert and
+    the jammer-unaware tour; prints their metrics and writes RUN.json and a
+    Fig. 3-style plot.
     """
     if missions < 1:
         fail(f"--missions: expected an integer >= 1, got {missions}")
@@ -263,17 +281,64 @@ def demo(
     import time
 
     from gdbn.datasets.generate import generate_dataset
+    from gdbn.datasets.generator import random_scenario
+    from gdbn.datasets.scenario import save_scenario
     from gdbn.datasets.storage import load_dataset
+    from gdbn.inference.agent import ActiveInferenceAgent
+    from gdbn.inference.baselines import fly_expert, fly_unaware
+    from gdbn.inference.plots import plot_run
+    from gdbn.models.world import WorldModel
 
     out.mkdir(parents=True, exist_ok=True)
-    data_dir = out / "data"
     t0 = time.perf_counter()
-    typer.echo(f"[1/1] generating {missions} demonstration missions into {data_dir}")
+    data_dir, model_dir = out / "data", out / "model"
+    typer.echo(f"[1/3] generating {missions} demonstration missions into {data_dir}")
     generate_dataset(
         data_dir, missions=missions, regions=10, jammers=3, seed=seed, workers=workers
     )
-    summary = load_dataset(data_dir).summary()
-    typer.echo(json.dumps(summary, indent=2))
+    typer.echo(json.dumps(load_dataset(data_dir).summary(), indent=2))
+    typer.echo(f"[2/3] training the world model into {model_dir}")
+    world = WorldModel.fit(data_dir, random_state=seed)
+    world.save(model_dir)
+    typer.echo(json.dumps(world.training_["fit_seconds"]))
+    # evaluation seeds start at 100000: disjoint from the training missions
+    sc = random_scenario(10, 3, 100_000 + seed)
+    save_scenario(sc, out / "scenario.json")
+    typer.echo(f"[3/3] flying the jammed mission {sc.name} (jammers unknown to the agent)")
+    runs = {
+        "bai": ActiveInferenceAgent(world, seed=seed).fly(sc),
+        "expert": fly_expert(sc),
+        "unaware": fly_unaware(sc),
+    }
+    runs["bai"].save(out / "RUN.json")
+    plot_run(runs["bai"], sc, out / "RUN.png")
+    unaware_i = runs["unaware"].total_interference_w
+    for name, rec in runs.items():
+        line = {
+            "policy": name,
+            "complete": rec.complete,
+            "path_length_m": round(rec.path_length_m, 1),
+            "completion_time_s": round(rec.completion_time_s, 1),
+            "total_interference_w": rec.total_interference_w,
+            "jammed_steps": rec.jammed_steps,
+        }
+        if unaware_i > 0:
+            line["interference_reduction"] = round(1 - rec.total_interference_w / unaware_i, 4)
+        typer.echo(json.dumps(line))
+    errors = [
+        min(
+            ((e.position[0] - j.position[0]) ** 2 + (e.position[1] - j.position[1]) ** 2) ** 0.5
+            for e in runs["bai"].jammer_estimates
+        )
+        for j in sc.jammers
+        if runs["bai"].jammer_estimates
+    ]
+    typer.echo(
+        f"jammer estimates: {len(runs['bai'].jammer_estimates)} of {len(sc.jammers)} jammers, "
+        f"distance of each true jammer to its nearest estimate (m): "
+        f"{[round(e, 1) for e in errors]}"
+    )
+    typer.echo(f"wrote {out / 'RUN.json'} and {out / 'RUN.png'}")
     typer.echo(f"demo finished in {time.perf_counter() - t0:.1f} s")
 
 
