@@ -25,6 +25,7 @@ SUITES = [
     "signal_dictionary",
     "localisation",
     "qlearning",
+    "agent",
 ]
 
 

@@ -301,6 +301,20 @@ class _Flight:
             risk = path_risk(padded, parts["jammer_xy"], w, parts["radius_m"])
             watts_per_m = float(est["power_w"]) / (self.altitude_m**2) / self.step_m
             cost = cost + risk.exposure_m.numpy() * watts_per_m * self.metres_per_watt
+        # a path that leaves the area cannot be flown (the UAV is held at the
+        # edge): take it only if nothing else is left
+        width, height = self.known.area_m
+        tol = 1e-6
+        leaves = np.array(
+            [
+                bool(
+                    (c[:, 0] < -tol).any() or (c[:, 1] < -tol).any()
+                    or (c[:, 0] > width + tol).any() or (c[:, 1] > height + tol).any()
+                )
+                for c in candidates
+            ]
+        )
+        cost = np.where(leaves, cost + 1e9, cost)
         best = candidates[int(np.argmin(cost))]
         executed = self.motion.execute(
             torch.as_tensor(best), torch.as_tensor(pos), step_m=self.step_m
