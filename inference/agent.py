@@ -123,6 +123,7 @@ class ActiveInferenceAgent:
             "order": run.flown_order,
             "plans": run.n_plans,
             "candidates_scored": run.candidates_scored,
+            "stalls": run.stalls,
             "posterior": run.posterior_dump(),
             "abnormality": [None if not math.isfinite(a) else float(a) for a in run.abnormality],
         }
@@ -140,6 +141,9 @@ class ActiveInferenceAgent:
 
 class _Flight:
     """State of one flight (kept apart so an agent can fly many missions)."""
+
+    HORIZON_M = 25.0  # metres of the evasive word executed per attractor call
+    STALL_STEPS = 400  # steps without getting closer to the goal before giving up a word
 
     def __init__(self, agent: ActiveInferenceAgent, env: Any, known: Scenario):
         wm = agent.world_model
@@ -185,6 +189,13 @@ class _Flight:
         self._planned_version = 0
         self.jammed_now = False
         self.last_clear: np.ndarray | None = None
+        self.active_path: np.ndarray | None = None
+        self.stalls = 0
+        self._best_goal_dist = math.inf
+        self._best_goal_step = 0
+        self._straight_only = False
+        self.active_s = np.zeros(1)
+        self.active_done_m = 0.0
 
     # ------------------------------------------------------------- planning
 
@@ -245,6 +256,9 @@ class _Flight:
     # -------------------------------------------------------------- motion
 
     def _set_goal(self) -> None:
+        self._best_goal_dist = math.inf
+        self._best_goal_step = int(self.base._step)
+        self._straight_only = False
         if self.plan:
             self.goal_target = self.plan[0]
             self.goal = self.targets[self.goal_target]
@@ -257,9 +271,10 @@ class _Flight:
         """Choose the current leg's path: nominal, or the least risky evasive word."""
         pos = np.asarray(self.base.position, dtype=np.float64)
         goal = self.goal
-        threats = self._threats(pos, goal)
+        threats = [] if self._straight_only else self._threats(pos, goal)
         if not threats:
             self._evading = False
+            self.active_path = None
             self.queue = [goal.copy()]
             return
         self._evading = True
@@ -316,13 +331,43 @@ class _Flight:
         )
         cost = np.where(leaves, cost + 1e9, cost)
         best = candidates[int(np.argmin(cost))]
+        # the chosen word is executed through the attractor a horizon at a
+        # time (closed loop from wherever the UAV is), not all at once
+        seg = np.hypot(*np.diff(best, axis=0).T)
+        self.active_path = best
+        self.active_s = np.concatenate([[0.0], np.cumsum(seg)])
+        self.active_done_m = 0.0
+        self.queue = []
+        self._refill()
+        self._last_evasion_step = int(self.base._step)
+
+    def _refill(self) -> None:
+        """Execute the next horizon of the active evasive path through the attractor."""
+        s_all = self.active_s
+        if self.active_path is None or self.active_done_m >= s_all[-1] - 1e-9:
+            self.active_path = None
+            self.queue = [self.goal.copy()]
+            return
+        lo = self.active_done_m
+        hi = min(lo + self.HORIZON_M, float(s_all[-1]))
+        inner = (s_all > lo) & (s_all < hi)
+        ts = np.concatenate([[lo], s_all[inner], [hi]])
+        chunk = np.stack(
+            [np.interp(ts, s_all, self.active_path[:, 0]),
+             np.interp(ts, s_all, self.active_path[:, 1])], -1,
+        )
+        pos = np.asarray(self.base.position, dtype=np.float64)
+        chunk[0] = pos
         executed = self.motion.execute(
-            torch.as_tensor(best), torch.as_tensor(pos), step_m=self.step_m
+            torch.as_tensor(chunk), torch.as_tensor(pos), step_m=self.step_m,
+            max_steps=int(2 * self.HORIZON_M / self.step_m) + 4,
         )
         pts = executed.positions.numpy()
         n = int(executed.n_steps)
-        self.queue = [p for p in pts[1 : n + 1]] + [goal.copy()]
-        self._last_evasion_step = int(self.base._step)
+        self.queue = [p for p in pts[1 : n + 1]]
+        self.active_done_m = hi
+        if not self.queue:
+            self.queue = [chunk[-1]]
 
     def _threats(self, pos: np.ndarray, goal: np.ndarray) -> list[tuple[int, dict]]:
         out = []
@@ -346,7 +391,10 @@ class _Flight:
             while self.queue and np.hypot(*(self.queue[0] - pos)) < 1e-9:
                 self.queue.pop(0)
             if not self.queue:
-                self.queue = [self.goal.copy()]
+                if self.active_path is not None:
+                    self._refill()
+                else:
+                    self.queue = [self.goal.copy()]
             target_point = self.queue[0]
             action = self.base.action_towards(target_point)
             heading = action / max(np.hypot(*action), 1e-12)
@@ -356,6 +404,7 @@ class _Flight:
                 break
             new_jammer = self._observe(obs, heading)
             reached = self._reached(info)
+            self._watchdog()
             live_now = self._live(obs)
             step = int(self.base._step)
             if reached or set(live_now) != set(live):
@@ -372,6 +421,20 @@ class _Flight:
                 else:
                     self._plan_leg()
                     self._planned_version = self._estimate_version
+
+    def _watchdog(self) -> None:
+        # Evasion must make progress: if the goal has come no closer for
+        # STALL_STEPS steps (a word that cannot be completed, e.g. around a
+        # disk at the area's edge), fly the rest of this leg straight.
+        d = float(np.hypot(*(np.asarray(self.base.position) - self.goal)))
+        step = int(self.base._step)
+        if d < self._best_goal_dist - 0.5:
+            self._best_goal_dist, self._best_goal_step = d, step
+        elif step - self._best_goal_step > self.STALL_STEPS and not self._straight_only:
+            self._straight_only = True
+            self.stalls += 1
+            self.active_path = None
+            self.queue = [self.goal.copy()]
 
     def _reached(self, info: dict) -> bool:
         visited = list(info.get("visited", ()))
