@@ -4,6 +4,9 @@ import math
 
 import pytest
 import torch
+from hypothesis import given
+from hypothesis import strategies as st
+
 from gdbn.datasets.channel import (
     Channel,
     distance_3d,
@@ -15,8 +18,6 @@ from gdbn.datasets.channel import (
     sinr_derivative_db,
 )
 from gdbn.datasets.scenario import parse_scenario
-from hypothesis import given
-from hypothesis import strategies as st
 
 
 def scenario(jammers=(), **channel):

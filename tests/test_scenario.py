@@ -4,6 +4,7 @@ import sys
 import time
 
 import pytest
+
 from gdbn.datasets.generator import random_scenario
 from gdbn.datasets.scenario import (
     Scenario,
@@ -135,6 +136,7 @@ def test_random_scenario_reproduces_the_papers_setup():
 def test_random_jammers_sit_near_the_nominal_tour():
     # the generator drops each jammer on an H0 leg and jitters it by <= 30 m
     import numpy as np
+
     from gdbn.datasets.tour import distance_matrix, solve_tour
 
     for seed in range(10):
