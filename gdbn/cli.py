@@ -255,6 +255,35 @@ def fly(
     typer.echo(json.dumps(summary, indent=2))
 
 
+@app.command("diagnose")
+def diagnose(
+    run: Annotated[Path, typer.Argument(help="Run record (.json) of a bai flight.")],
+    plot: Annotated[Path | None, typer.Option(help="Pair plot to write (.png).")] = None,
+) -> None:
+    """Summarise a run's jammer posterior (weighted ESS, Pareto k) and write its pair plot."""
+    from pydantic import ValidationError
+
+    from gdbn.inference.diagnostics import posterior_summary, write_pair_plot
+    from gdbn.inference.records import RunRecord
+
+    if plot is None:
+        plot = run.with_name(run.stem + "_pair.png")
+    _check_out_file(plot, (".png",))
+    try:
+        record = RunRecord.load(run)
+    except FileNotFoundError:
+        fail(f"RUN: no such file {str(run)!r}")
+    except (ValidationError, ValueError, UnicodeDecodeError) as exc:
+        fail(f"RUN: {str(run)!r} is not a schema-1 run record: {str(exc).splitlines()[0]}")
+    try:
+        summary = posterior_summary(record)
+    except ValueError as exc:
+        fail(str(exc))
+    typer.echo(json.dumps(summary, indent=2))
+    write_pair_plot(record, plot)
+    typer.echo(f"wrote {plot}")
+
+
 @app.command("demo")
 def demo(
     out: Annotated[Path, typer.Option(help="Working directory for the demo's files.")] = Path(
