@@ -63,16 +63,19 @@ def _fly(task: tuple[int, int]) -> dict:
         return out
     expert, unaware = fly_expert(s), fly_unaware(s)
     traj = np.asarray(agent.trajectory)
-    errors = []
+    means = agent.extra.get("jammer_posterior_means", [])
+    errors, errors_mean = [], []
     for j in s.jammers:
         entered = np.hypot(*(traj - np.asarray(j.position)).T) <= j.radius_m
         if not entered.any():
             continue
         if agent.jammer_estimates:
-            errors.append(
-                min(float(np.hypot(*np.subtract(e.position, j.position)))
-                    for e in agent.jammer_estimates)
-            )
+            k = int(np.argmin([np.hypot(*np.subtract(e.position, j.position))
+                               for e in agent.jammer_estimates]))
+            errors.append(float(np.hypot(*np.subtract(agent.jammer_estimates[k].position,
+                                                      j.position))))
+            if k < len(means):
+                errors_mean.append(float(np.hypot(*np.subtract(means[k], j.position))))
         else:
             errors.append(float("inf"))
     out.update(
@@ -81,6 +84,7 @@ def _fly(task: tuple[int, int]) -> dict:
         unaware_i=unaware.total_interference_w,
         unaware_time=unaware.completion_time_s,
         errors_m=errors,
+        errors_mean_m=errors_mean,
     )
     return out
 
@@ -107,6 +111,7 @@ def run(quick: bool = False) -> dict:
     free = [r for r in rows if not r["jammers"]]
     errors = np.array([e for r in jammed for e in r["errors_m"]])
     finite = errors[np.isfinite(errors)]
+    errors_mean = np.array([e for r in jammed for e in r.get("errors_mean_m", [])])
     i_agent = np.array([r["agent_i"] for r in jammed])
     i_unaware = np.array([r["unaware_i"] for r in jammed])
     ratio = np.array([r["agent_time"] / r["expert_time"] for r in jammed])
@@ -132,6 +137,9 @@ def run(quick: bool = False) -> dict:
         "unlocalised_encountered": int((~np.isfinite(errors)).sum()),
         "rmse_m": float(np.sqrt(np.mean(finite**2))) if finite.size else None,
         "median_error_m": float(np.median(finite)) if finite.size else None,
+        "rmse_posterior_mean_m": (
+            float(np.sqrt(np.mean(errors_mean**2))) if errors_mean.size else None
+        ),
         "fraction_within_10m": float(np.mean(finite <= 10)) if finite.size else None,
         "target_rmse_m": 10.0,
         "interference_reduction_pooled": float(1 - i_agent.sum() / i_unaware.sum()),

@@ -66,6 +66,11 @@ class ActiveInferenceAgent:
     replan_every : int
         While a jammer posterior is being updated, re-select the evasive word
         at most every this many steps (immediately on a new jammer).
+    violation_cost_m : float
+        Price, in metres of flight, of one expected metre inside a jamming
+        disk on top of its interference cost: constraint (5d) made soft, so
+        the agent prefers a detour of up to this many metres per metre of
+        exposure avoided.
     seed : int
         Seed of the particle systems and the plan samples.
     """
@@ -79,6 +84,7 @@ class ActiveInferenceAgent:
         plan_rounds: int = 2,
         scales: tuple[float, ...] = (1.05, 1.2, 1.4, 1.7),
         replan_every: int = 4,
+        violation_cost_m: float = 50.0,
         seed: int = 0,
     ):
         self.world_model = world_model
@@ -87,6 +93,7 @@ class ActiveInferenceAgent:
         self.plan_rounds = plan_rounds
         self.scales = tuple(scales)
         self.replan_every = replan_every
+        self.violation_cost_m = violation_cost_m
         self.seed = seed
 
     # ------------------------------------------------------------------ fly
@@ -125,6 +132,10 @@ class ActiveInferenceAgent:
             "candidates_scored": run.candidates_scored,
             "stalls": run.stalls,
             "posterior": run.posterior_dump(),
+            # the weighted posterior means (the MMSE estimates), beside theta*
+            "jammer_posterior_means": [
+                [float(v) for v in e["position_mean"]] for e in run.localiser.estimates()
+            ],
             "abnormality": [None if not math.isfinite(a) else float(a) for a in run.abnormality],
         }
         return record_from_env(
@@ -315,7 +326,10 @@ class _Flight:
             w = torch.softmax(logw, 0)
             risk = path_risk(padded, parts["jammer_xy"], w, parts["radius_m"])
             watts_per_m = float(est["power_w"]) / (self.altitude_m**2) / self.step_m
-            cost = cost + risk.exposure_m.numpy() * watts_per_m * self.metres_per_watt
+            # objective (5) prices the interference; constraint (5d) forbids the
+            # disk itself (the SINR there is below Gamma_min), priced per metre
+            per_m = watts_per_m * self.metres_per_watt + self.agent.violation_cost_m
+            cost = cost + risk.exposure_m.numpy() * per_m
         # a path that leaves the area cannot be flown (the UAV is held at the
         # edge): take it only if nothing else is left
         width, height = self.known.area_m
@@ -411,6 +425,13 @@ class _Flight:
                 live = live_now
                 self._select_plan(live)
                 self._set_goal()
+            elif self.jammed_now and not self._straight_only:
+                # inside a disk every step counts: fold the new sample into the
+                # posterior now (not at the next block) and choose again
+                if self.localiser.flush():
+                    self._estimate_version += 1
+                self._plan_leg()
+                self._planned_version = self._estimate_version
             elif new_jammer or (
                 self._estimate_version != self._planned_version
                 and step - self._last_evasion_step >= self.agent.replan_every
