@@ -200,11 +200,27 @@ def write_pair_plot(run: RunRecord | str | os.PathLike[str], path: str | os.Path
         idx = np.minimum(idx, n - 1)
         for k in resampled:
             resampled[k][0, :, j] = arrays[k][idx, j]
-    data = az.convert_to_inference_data(
-        {k: v for k, v in resampled.items()}
-    ) if int(str(az.__version__).split(".")[0]) < 1 else az.from_dict({"posterior": resampled})
-    axes = az.plot_pair(data, var_names=["jammer_x", "jammer_y", "power_w"], kind="scatter")
-    fig = np.asarray(axes).ravel()[0].get_figure()
+    names = ["jammer_x", "jammer_y", "power_w"]
+    if int(str(az.__version__).split(".")[0]) < 1 and hasattr(az, "plot_pair"):
+        data = az.convert_to_inference_data(resampled)
+        axes = az.plot_pair(data, var_names=names, kind="scatter")
+        fig = np.asarray(axes).ravel()[0].get_figure()
+    else:
+        # ArviZ 1.x moved its plots to arviz-plots: draw the scatter matrix here
+        k = len(names)
+        fig, axes = plt.subplots(k, k, figsize=(2.6 * k, 2.6 * k), squeeze=False)
+        for r, a in enumerate(names):
+            for c, b in enumerate(names):
+                ax = axes[r][c]
+                if r == c:
+                    ax.hist(resampled[a][0].ravel(), bins=30, color="tab:green")
+                else:
+                    for j in range(n_jam):
+                        ax.plot(resampled[b][0, :, j], resampled[a][0, :, j], ".", ms=2)
+                if r == k - 1:
+                    ax.set_xlabel(b)
+                if c == 0:
+                    ax.set_ylabel(a)
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp.png")
     fig.savefig(tmp)
