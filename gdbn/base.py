@@ -50,10 +50,46 @@ from gdbn.kalman import as_covariance
 from gdbn.mjpf import FilterRun, MarkovJumpParticleFilter
 from gdbn.transitions import TransitionTable, as_letter_sequences
 
-__all__ = ["GDBN", "generalized_state"]
+__all__ = ["GDBN", "generalized_state", "sample_site_families"]
 
 _FITTED = ("table_", "letter_means_", "letter_covs_", "drift_", "process_cov_", "observation_cov_")
 _SITE = re.compile(r"^(?P<name>.+)_(?P<t>\d+)$")
+
+
+def sample_site_families(
+    model: Any, n_steps: int, *, seed: int = 0, n_samples: int | None = None
+) -> dict[str, torch.Tensor]:
+    """Run a per-step Pyro model once, seeded, and stack its ``<name>_<t>`` sites over time.
+
+    Parameters
+    ----------
+    model : callable
+        ``model(n_steps, n_samples=...)`` with sample sites named ``<name>_<t>``.
+    n_steps : int
+    seed : int
+    n_samples : int, optional
+
+    Returns
+    -------
+    dict of str to Tensor
+        One entry per site family, the steps stacked before the event dims.
+    """
+    check_scalar(seed, "seed", numbers.Integral, low=0)
+    with poutine.seed(rng_seed=int(seed)):
+        trace = poutine.trace(model).get_trace(n_steps, n_samples=n_samples)
+    families: dict[str, dict[int, torch.Tensor]] = {}
+    event_dims: dict[str, int] = {}
+    for name, site in trace.nodes.items():
+        match = _SITE.match(name)
+        if site["type"] != "sample" or match is None:
+            continue
+        families.setdefault(match["name"], {})[int(match["t"])] = site["value"]
+        event_dims[match["name"]] = site["fn"].event_dim
+    out = {}
+    for name, values in families.items():
+        stacked = [values[t] for t in sorted(values)]
+        out[name] = torch.stack(stacked, dim=stacked[0].dim() - event_dims[name])
+    return out
 
 
 def generalized_state(sequence: Any, dt: float = 1.0) -> torch.Tensor:
@@ -517,22 +553,7 @@ class GDBN(ABC):
             (n_samples, T, d), and any site family a variant adds (stacked over
             the steps at which it exists, in time order).
         """
-        check_scalar(seed, "seed", numbers.Integral, low=0)
-        with poutine.seed(rng_seed=int(seed)):
-            trace = poutine.trace(self.model).get_trace(n_steps, n_samples=n_samples)
-        families: dict[str, dict[int, torch.Tensor]] = {}
-        event_dims: dict[str, int] = {}
-        for name, site in trace.nodes.items():
-            match = _SITE.match(name)
-            if site["type"] != "sample" or match is None:
-                continue
-            families.setdefault(match["name"], {})[int(match["t"])] = site["value"]
-            event_dims[match["name"]] = site["fn"].event_dim
-        out = {}
-        for name, values in families.items():
-            stacked = [values[t] for t in sorted(values)]
-            out[name] = torch.stack(stacked, dim=stacked[0].dim() - event_dims[name])
-        return out
+        return sample_site_families(self.model, n_steps, seed=seed, n_samples=n_samples)
 
     # --------------------------------------------------------- filtering
 

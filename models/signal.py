@@ -37,7 +37,6 @@ import contextlib
 import json
 import math
 import numbers
-import re
 import time
 from typing import Any, NamedTuple
 
@@ -49,7 +48,7 @@ from pyro import poutine
 
 import gdbn
 from gdbn._checks import check_is_fitted, check_scalar
-from gdbn.base import GDBN
+from gdbn.base import GDBN, sample_site_families
 from gdbn.gng import GrowingNeuralGas, letter_statistics
 from gdbn.kalman import as_covariance
 from gdbn.transitions import TransitionTable
@@ -74,7 +73,6 @@ _KIND_J = np.array([0, 1, 1, 0])
 # Kind of code 2 J_{t-1} + J_t.
 _KIND_OF_CODE = np.array([0, 1, 3, 2])
 _EPS = 1e-12  # the floor of probabilities inside logs, as in gdbn.mjpf
-_SITE = re.compile(r"^(?P<name>.+)_(?P<t>\d+)$")
 _FITTED = ("table_", "letter_means_", "letter_tables_", "jammer_transition_")
 
 
@@ -1839,22 +1837,7 @@ class SignalDictionary:
             ``"J"`` and ``"letter"`` of shape (T,) or (n_samples, T), ``"x"``
             and ``"z"`` of shape (T, 2) or (n_samples, T, 2).
         """
-        check_scalar(seed, "seed", numbers.Integral, low=0)
-        with poutine.seed(rng_seed=int(seed)):
-            trace = poutine.trace(self.model).get_trace(n_steps, n_samples=n_samples)
-        families: dict[str, dict[int, torch.Tensor]] = {}
-        event_dims: dict[str, int] = {}
-        for name, site in trace.nodes.items():
-            match = _SITE.match(name)
-            if site["type"] != "sample" or match is None:
-                continue
-            families.setdefault(match["name"], {})[int(match["t"])] = site["value"]
-            event_dims[match["name"]] = site["fn"].event_dim
-        out = {}
-        for name, values in families.items():
-            stacked = [values[t] for t in sorted(values)]
-            out[name] = torch.stack(stacked, dim=stacked[0].dim() - event_dims[name])
-        return out
+        return sample_site_families(self.model, n_steps, seed=seed, n_samples=n_samples)
 
     def __repr__(self) -> str:
         K = getattr(getattr(self, "gdbn_", None), "n_letters_", None)
