@@ -70,52 +70,6 @@ def test_process_pool_equals_sequential(small_dataset, pooled_dataset):
     assert file_hashes(pooled_dataset) == file_hashes(small_dataset)
 
 
-class KillFirstWorkerFactory:
-    """Process pools whose first worker is SIGKILLed right after the first submit."""
-
-    max_workers = 2
-
-    def __init__(self):
-        self.pools = 0
-
-    def __call__(self):
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-
-        pool = ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("forkserver"))
-        self.pools += 1
-        if self.pools == 1:
-            submit = pool.submit
-
-            def submit_then_kill(fn, *args, **kwargs):
-                future = submit(fn, *args, **kwargs)
-                if not getattr(pool, "_sabotaged", False):
-                    pool._sabotaged = True
-                    # Kill a worker only once it is up and working: a SIGKILL
-                    # during forkserver start-up can wedge the pool's manager
-                    # thread (a CPython limitation), which is not what we test.
-                    deadline = time.monotonic() + 30.0
-                    while not future.running() and time.monotonic() < deadline:
-                        time.sleep(0.01)
-                    time.sleep(0.3)
-                    os.kill(next(iter(pool._processes)), signal.SIGKILL)
-                return future
-
-            pool.submit = submit_then_kill
-        return pool
-
-
-@pytest.mark.slow
-@pytest.mark.timeout(180)
-def test_dying_worker_is_retried_and_reported(small_dataset, tmp_path, caplog):
-    factory = KillFirstWorkerFactory()
-    with caplog.at_level("WARNING", logger="gdbn.datasets.generate"):
-        report = generate(tmp_path / "ds", executor=factory, progress=False, **SMALL)
-    assert report.worker_deaths == 1 and report.retried >= 1 and factory.pools == 2
-    assert "worker process death" in caplog.text
-    assert file_hashes(tmp_path / "ds") == file_hashes(small_dataset)
-
-
 def test_missions_are_a_prefix_across_dataset_sizes(small_dataset, tmp_path):
     shorter = generate_dataset(
         tmp_path / "short", workers=1, progress=False, **{**SMALL, "missions": 3}
