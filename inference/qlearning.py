@@ -293,6 +293,11 @@ class QLearningAgent:
         Whether each training episode completed the mission.
     episode_steps_ : ndarray of shape (episodes,), int
         Env steps of every training episode.
+    episode_interference_ : ndarray of shape (episodes,)
+        Total interference (W, objective (5)'s second term) suffered in every
+        training episode. The jammers are unknown, so every training episode
+        is a real flight through them; the evaluation suite reports this as
+        the cost of learning.
     training_time_s_ : float
         Wall-clock time of :meth:`fit`.
     tour_order_ : ndarray of shape (N,), int
@@ -672,6 +677,8 @@ class QLearningAgent:
         objective = np.zeros(n)
         complete = np.zeros(n, dtype=bool)
         steps = np.zeros(n, dtype=np.int64)
+        interference = np.zeros(n)
+        base = env.unwrapped
         for e in range(n):
             # The first reset seeds the training noise; later resets continue its stream.
             objective[e], complete[e], steps[e] = self._episode(
@@ -684,12 +691,16 @@ class QLearningAgent:
                 env_seed if e == 0 else None,
                 replay=int(self.replay_sweeps) > 0,
             )
+            # Training flights happen in the mission's world, jammers included
+            # (they are unknown, so there is no simulator to learn in instead).
+            interference[e] = base.run_metrics()["total_interference_w"]
         self._mission_targets = mission.targets_xy.copy()
         self._mission_start = mission.start_xy.copy()
         self.q_table_ = q.reshape(self._nx, self._ny, self._n_goals, self._n_levels, -1)
         self.episode_objective_ = objective
         self.episode_complete_ = complete
         self.episode_steps_ = steps
+        self.episode_interference_ = interference
         self.training_time_s_ = time.perf_counter() - t0
         return self
 
@@ -743,6 +754,7 @@ class QLearningAgent:
                 "training_time_s": float(self.training_time_s_),
                 "flight_time_s": float(flight_s),
                 "training_env_steps": int(self.episode_steps_.sum()),
+                "training_interference_w": [float(v) for v in self.episode_interference_],
                 "training_complete_rate": float(np.mean(self.episode_complete_))
                 if len(self.episode_complete_)
                 else 0.0,
