@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 OUT ?= out
 
-.PHONY: install demo test bench lint clean
+.PHONY: install demo test bench paper lint clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -27,6 +27,10 @@ bench: $(STAMP)
 	# LKH-3 (elkai) is optional: without it the 50-region tour gap is reported as unavailable
 	$(BIN)/python -m pip install -q "elkai>=2.0" || echo "elkai not installable: no LKH-3 gap"
 	$(BIN)/python -m benchmarks.run --out $(OUT)/bench
+
+# the paper's evaluation alone (Figs. 3-6): train on 1000 missions, gdbn evaluate --suite paper
+paper: $(STAMP)
+	$(BIN)/python -m benchmarks.bench_evaluate
 
 lint: $(STAMP)
 	$(BIN)/ruff check gdbn models inference datasets tests benchmarks examples

@@ -26,6 +26,7 @@ SUITES = [
     "localisation",
     "qlearning",
     "agent",
+    "evaluate",
 ]
 
 

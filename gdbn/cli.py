@@ -284,6 +284,72 @@ def diagnose(
     typer.echo(f"wrote {plot}")
 
 
+@app.command("evaluate")
+def evaluate(
+    suite: Annotated[
+        str, typer.Option(help="Built-in suite (paper, smoke) or a suite .toml file.")
+    ],
+    out: Annotated[Path, typer.Option(help="Output directory (rerun to resume).")],
+    model: Annotated[
+        Path | None, typer.Option(help="World-model bundle (required if the suite flies bai).")
+    ] = None,
+    workers: Annotated[
+        int | None, typer.Option(help="Worker processes (default: all cores; 1 = inline).")
+    ] = None,
+    scheduler: Annotated[
+        str | None, typer.Option(help="Dask scheduler address (needs the [dask] extra).")
+    ] = None,
+    progress: Annotated[
+        bool | None, typer.Option("--progress/--no-progress", help="Progress bar.")
+    ] = None,
+) -> None:
+    """Fly an evaluation suite (expert, bai, Q-learning) and write results, summary, figures."""
+    if workers is not None and workers < 1:
+        fail(f"--workers: expected an integer >= 1, got {workers}")
+    if workers is not None and scheduler is not None:
+        fail("--workers and --scheduler: give one or the other, not both")
+    if out.exists() and not out.is_dir():
+        fail(f"--out: {str(out)!r} exists and is not a directory")
+    if model is not None and not model.is_dir():
+        fail(f"--model: expected a model bundle directory, got {str(model)!r}")
+
+    from gdbn.inference.evaluation import EvaluationError, format_checks, load_suite
+
+    try:
+        loaded = load_suite(suite)
+    except EvaluationError as exc:
+        message = str(exc)
+        fail(message if exc.source else f"--suite: {message.removeprefix('suite: ')}")
+    if "bai" in loaded.policies and model is None:
+        fail("--model: required, the suite flies 'bai' (a bundle written by `gdbn train`)")
+
+    from gdbn.executors import TaskFailed
+    from gdbn.inference.evaluation import evaluate as run_evaluation
+
+    try:
+        report = run_evaluation(loaded, out, model_dir=model, workers=workers,
+                                scheduler=scheduler, progress=progress)
+    except EvaluationError as exc:
+        fail(str(exc))
+    except ImportError as exc:
+        fail(f"--scheduler: {exc}")
+    except ConnectionError as exc:
+        fail(f"--scheduler: cannot reach the Dask scheduler at {scheduler!r}: {exc}")
+    except TaskFailed as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(1) from None
+    except OSError as exc:
+        fail(f"--out: cannot write to {str(out)!r}: {exc.strerror or exc}")
+    typer.echo(
+        f"{report.flights} flights ({report.flown} flown, {report.skipped} resumed from disk) "
+        f"in {report.seconds:.1f} s -> {report.out_dir}"
+    )
+    if report.checks:
+        typer.echo(format_checks(report.checks))
+        missed = sum(not c["passed"] for c in report.checks)
+        typer.echo(f"{len(report.checks) - missed} of {len(report.checks)} checks hold")
+
+
 @app.command("demo")
 def demo(
     out: Annotated[Path, typer.Option(help="Working directory for the demo's files.")] = Path(

@@ -23,6 +23,8 @@ def test_wheel_holds_only_the_gdbn_package(tmp_path):
     for sub in ("models", "inference", "datasets"):
         assert any(n.startswith(f"gdbn/{sub}/") for n in names), sub
     assert not any(n.startswith(("models/", "inference/", "datasets/", "tests/")) for n in names)
+    # the built-in evaluation suites travel with the package (gdbn evaluate --suite paper)
+    assert {"gdbn/inference/suites/paper.toml", "gdbn/inference/suites/smoke.toml"} <= set(names)
 
 
 def test_subpackages_import_as_gdbn_namespaces():
