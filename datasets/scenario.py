@@ -175,19 +175,29 @@ class ScenarioError(ValueError):
 
 def _loc_to_path(loc: Iterable[Any]) -> str:
     out = ""
+    previous = None
     for part in loc:
+        previous, parent = part, previous
         if isinstance(part, int):
             out += f"[{part}]"
-        elif part in ("fixed", "elevation", "function-after", "tagged-union"):
-            # pydantic inserts the union tag into the location; users never wrote it.
+        elif part in ("function-after", "tagged-union") or (
+            parent == "los" and part in ("fixed", "elevation")
+        ):
+            # pydantic inserts the union tag into the location; users never wrote it
+            # (a user's own key "fixed" elsewhere is kept: it may be the unknown key).
             continue
         else:
-            out += ("." if out else "") + str(part)
+            # a key with control characters (newlines, terminal escapes) is shown quoted
+            key = str(part) if str(part).isprintable() else repr(part)
+            out += ("." if out else "") + key
     return out or "<root>"
 
 
 def _short(value: Any, limit: int = 60) -> str:
-    text = repr(value)
+    try:
+        text = repr(value)
+    except RecursionError:  # a structure nested nearly as deep as the parser allows
+        return f"<{type(value).__name__} nested too deep to show>"
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
@@ -257,7 +267,8 @@ def parse_scenario(data: Any, source: str | None = None) -> Scenario:
         )
     if "schema" not in data:
         raise ScenarioError(["schema: missing; expected 1"], source)
-    if data.get("schema") != SCHEMA_VERSION or isinstance(data.get("schema"), bool):
+    # exactly the integer 1: not true, not 1.0
+    if type(data.get("schema")) is not int or data.get("schema") != SCHEMA_VERSION:
         raise ScenarioError(
             [f"schema: unsupported version {_short(data.get('schema'))}; expected 1"], source
         )
@@ -277,6 +288,8 @@ def parse_scenario(data: Any, source: str | None = None) -> Scenario:
                 msg = "unknown key (not part of scenario schema 1)"
             elif err["type"] == "missing":
                 msg = "missing required field"
+            elif err["type"] == "finite_number":
+                msg += " (NaN and infinities are non-finite)"
             problems.append(f"{path}: {msg}, got {_short(err.get('input'))}")
         raise ScenarioError(problems, source) from None
     problems = _cross_field_problems(scenario)
@@ -314,12 +327,10 @@ def decode_scenario_text(raw: bytes, fmt: Literal["json", "toml"], source: str |
             source,
         ) from None
     try:
+        # NaN and Infinity parse (as TOML's nan and inf do) so that the schema, which
+        # refuses them in every field, names the field that holds one.
         if fmt == "json":
-
-            def reject_constant(name: str) -> float:
-                raise ValueError(f"non-finite number {name} is not allowed")
-
-            return json.loads(text, parse_constant=reject_constant)
+            return json.loads(text)
         return tomllib.loads(text)
     except RecursionError:
         raise ScenarioError(["<file>: nesting too deep"], source) from None

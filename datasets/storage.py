@@ -194,6 +194,11 @@ def _read_manifest(root: Path) -> dict[str, Any]:
                     f"{MANIFEST_NAME} in '{root}': shards[{i}].{table} must give path, rows, "
                     f"bytes and sha256; got {entry!r}"
                 )
+            if not isinstance(entry["path"], str) or not entry["path"] or "\x00" in entry["path"]:
+                raise DatasetError(
+                    f"{MANIFEST_NAME} in '{root}': shards[{i}].{table}.path must be a relative "
+                    f"file path, got {entry['path']!r}"
+                )
             rel = Path(entry["path"])
             if rel.is_absolute() or ".." in rel.parts:
                 raise DatasetError(

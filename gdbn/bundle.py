@@ -116,7 +116,7 @@ def write_bundle(
 
 
 def _inside(root: Path, name: Any, field: str) -> Path:
-    if not isinstance(name, str) or not name:
+    if not isinstance(name, str) or not name or "\x00" in name:
         raise BundleError(f"manifest.json: {field} must be a file name, got {name!r}")
     path = (root / name).resolve()
     if path.parent != root.resolve():

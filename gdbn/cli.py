@@ -26,6 +26,10 @@ scenario_app = typer.Typer(help="Create and validate scenario files.", no_args_i
 app.add_typer(scenario_app, name="scenario")
 
 EXIT_USAGE = 2
+# The scenario schema's and the dataset's seed range.
+MAX_SEED = 2**63 - 1
+# Flights seed NumPy's legacy 32-bit generator (through pyro) with seed + plan count.
+MAX_FLIGHT_SEED = 2**31 - 1
 
 
 def fail(message: str) -> None:
@@ -34,12 +38,19 @@ def fail(message: str) -> None:
     raise typer.Exit(EXIT_USAGE)
 
 
-def _check_out_file(out: Path, suffixes: tuple[str, ...]) -> None:
+def _check_seed(seed: int, high: int = MAX_SEED) -> None:
+    if not 0 <= seed <= high:
+        fail(f"--seed: expected an integer in [0, {high}], got {seed}")
+
+
+def _check_out_file(out: Path, suffixes: tuple[str, ...], option: str = "--out") -> None:
     if out.suffix.lower() not in suffixes:
-        fail(f"--out: expected a file ending in {' or '.join(suffixes)}, got {str(out)!r}")
+        fail(f"{option}: expected a file ending in {' or '.join(suffixes)}, got {str(out)!r}")
     parent = out.parent if str(out.parent) else Path(".")
     if not parent.is_dir():
-        fail(f"--out: directory {str(parent)!r} does not exist")
+        fail(f"{option}: directory {str(parent)!r} does not exist")
+    if out.is_dir():
+        fail(f"{option}: {str(out)!r} is a directory, expected a file")
 
 
 @scenario_app.command("random")
@@ -110,8 +121,7 @@ def generate(
         fail(f"--regions: expected an integer in [1, 200], got {regions}")
     if not 0 <= jammers <= 50:
         fail(f"--jammers: expected an integer in [0, 50], got {jammers}")
-    if seed < 0:
-        fail(f"--seed: expected an integer >= 0, got {seed}")
+    _check_seed(seed)
     if shard_size < 1:
         fail(f"--shard-size: expected an integer >= 1, got {shard_size}")
     if workers is not None and workers < 1:
@@ -160,16 +170,27 @@ def train(
     seed: Annotated[int, typer.Option(help="Seed of every dictionary (>= 0).")] = 0,
 ) -> None:
     """Fit the world model (Dictionaries 1-3) and write a model bundle."""
-    if seed < 0:
-        fail(f"--seed: expected an integer >= 0, got {seed}")
+    _check_seed(seed)
     if not data.is_dir():
         fail(f"--data: {str(data)!r} is not a dataset directory")
     if out.exists() and not out.is_dir():
         fail(f"--out: {str(out)!r} exists and is not a directory")
+    if out.is_dir() and any(out.iterdir()) and not (out / "manifest.json").exists():
+        # the bundle writer refuses it too, but only after the fit
+        fail(f"--out: {str(out)!r} is a non-empty directory that is not a model bundle")
     import time
 
+    from gdbn.datasets.storage import DatasetError, load_dataset
+
+    try:
+        # the manifest and shard sizes, before torch loads; fit verifies checksums
+        load_dataset(data, verify=False)
+    except DatasetError as exc:
+        fail(f"--data: {exc}")
+    except RecursionError:
+        fail(f"--data: manifest.json in {str(data)!r} is nested too deep")
+
     from gdbn.bundle import BundleError
-    from gdbn.datasets.storage import DatasetError
     from gdbn.models.world import WorldModel
 
     t0 = time.perf_counter()
@@ -182,6 +203,8 @@ def train(
         fail(f"--data: {exc}")
     except BundleError as exc:
         fail(f"--out: {exc}")
+    except ValueError as exc:  # a dataset too small for a dictionary (no evasive leg, ...)
+        fail(f"--data: {exc}")
     except OSError as exc:
         fail(f"--out: cannot write {str(out)!r}: {exc.strerror or exc}")
     typer.echo(
@@ -212,13 +235,14 @@ def fly(
 
     if policy not in POLICIES:
         fail(f"--policy: expected one of {', '.join(POLICIES)}, got {policy!r}")
-    if seed < 0:
-        fail(f"--seed: expected an integer >= 0, got {seed}")
+    _check_seed(seed, MAX_FLIGHT_SEED)
     _check_out_file(out, (".json",))
     if plot is not None:
-        _check_out_file(plot, (".png",))
+        _check_out_file(plot, (".png",), "--plot")
     if policy == "bai" and model is None:
         fail("--model: required with --policy bai (a bundle written by `gdbn train`)")
+    if policy == "bai" and not model.is_dir():
+        fail(f"--model: {str(model)!r} is not a model bundle directory")
     try:
         sc = load_scenario(scenario)
     except ScenarioError as exc:
@@ -233,6 +257,8 @@ def fly(
             world = WorldModel.load(model)
         except BundleError as exc:
             fail(f"--model: {exc}")
+        except RecursionError:
+            fail(f"--model: manifest.json in {str(model)!r} is nested too deep")
         record = ActiveInferenceAgent(world, seed=seed).fly(sc)
     elif policy == "qlearning":
         from gdbn.inference.qlearning import fly_qlearning
@@ -261,26 +287,29 @@ def diagnose(
     plot: Annotated[Path | None, typer.Option(help="Pair plot to write (.png).")] = None,
 ) -> None:
     """Summarise a run's jammer posterior (weighted ESS, Pareto k) and write its pair plot."""
-    from pydantic import ValidationError
-
     from gdbn.inference.diagnostics import posterior_summary, write_pair_plot
-    from gdbn.inference.records import RunRecord
+    from gdbn.inference.records import RunRecord, RunRecordError
 
-    if plot is None:
-        plot = run.with_name(run.stem + "_pair.png")
-    _check_out_file(plot, (".png",))
+    if plot is not None:
+        _check_out_file(plot, (".png",), "--plot")
     try:
         record = RunRecord.load(run)
-    except FileNotFoundError:
-        fail(f"RUN: no such file {str(run)!r}")
-    except (ValidationError, ValueError, UnicodeDecodeError) as exc:
-        fail(f"RUN: {str(run)!r} is not a schema-1 run record: {str(exc).splitlines()[0]}")
+        record.posterior_trackers()
+    except RunRecordError as exc:
+        fail(f"RUN: {exc}")
+    if plot is None:
+        # RUN is a readable file here, so it has a name
+        plot = run.with_name(run.stem + "_pair.png")
+        _check_out_file(plot, (".png",), "--plot")
     try:
         summary = posterior_summary(record)
     except ValueError as exc:
-        fail(str(exc))
+        fail(f"RUN: {exc}")
     typer.echo(json.dumps(summary, indent=2))
-    write_pair_plot(record, plot)
+    try:
+        write_pair_plot(record, plot)
+    except OSError as exc:
+        fail(f"--plot: cannot write {str(plot)!r}: {exc.strerror or exc}")
     typer.echo(f"wrote {plot}")
 
 
@@ -369,8 +398,7 @@ def demo(
     """
     if missions < 1:
         fail(f"--missions: expected an integer >= 1, got {missions}")
-    if seed < 0:
-        fail(f"--seed: expected an integer >= 0, got {seed}")
+    _check_seed(seed, MAX_FLIGHT_SEED)
     if workers < 1:
         fail(f"--workers: expected an integer >= 1, got {workers}")
     import time

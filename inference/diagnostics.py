@@ -28,13 +28,8 @@ _VARS = ("jammer_x", "jammer_y", "radius_m", "power_w")
 def _trackers(run: RunRecord | str | os.PathLike[str]) -> list[dict]:
     if not isinstance(run, RunRecord):
         run = RunRecord.load(run)
-    trackers = (run.extra or {}).get("posterior", {}).get("trackers", [])
-    if not trackers:
-        raise ValueError(
-            "run: the record holds no jammer posterior (extra.posterior.trackers is empty); "
-            "only runs of the bai policy that met a jammer have one"
-        )
-    return trackers
+    # checked: a malformed posterior is refused naming its field (RunRecordError)
+    return run.posterior_trackers()
 
 
 def _arrays(trackers: list[dict]) -> dict[str, np.ndarray]:

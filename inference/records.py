@@ -14,14 +14,58 @@ import os
 from pathlib import Path
 from typing import Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, StrictInt
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    StrictBool,
+    StrictFloat,
+    StrictInt,
+    ValidationError,
+    model_validator,
+)
 
-from gdbn.datasets.scenario import atomic_write_text
+from gdbn.datasets.scenario import _loc_to_path, _short, atomic_write_text
 
 RUN_SCHEMA_VERSION = 1
 
 Point = tuple[StrictFloat, StrictFloat]
 NonNegFloat = Annotated[StrictFloat, Field(ge=0)]
+
+
+class RunRecordError(ValueError):
+    """A run-record file (or its jammer posterior) that does not satisfy schema 1.
+
+    Attributes
+    ----------
+    problems : list of str
+        One line per problem, each naming the field path (``<file>`` for
+        problems of the file itself) and the offending value.
+    """
+
+    def __init__(self, problems: list[str], source: str | None = None):
+        self.problems = list(problems)
+        self.source = source
+        head = f"invalid run record{f' {source!r}' if source else ''}"
+        super().__init__(head + ":\n" + "\n".join(f"  - {p}" for p in self.problems))
+
+
+def _validation_problems(exc: ValidationError, prefix: str = "") -> list[str]:
+    problems = []
+    for err in exc.errors(include_url=False):
+        path = _loc_to_path(err["loc"])
+        msg = err["msg"]
+        if err["type"] == "value_error" and not err["loc"]:
+            # a cross-field check: its message already starts with the field's name
+            problems.append(prefix + msg.removeprefix("Value error, "))
+            continue
+        if err["type"] == "extra_forbidden":
+            msg = "unknown key (not part of run-record schema 1)"
+        elif err["type"] == "missing":
+            msg = "missing required field"
+        path = prefix + path if path != "<root>" else (prefix.rstrip(".") or path)
+        problems.append(f"{path}: {msg}, got {_short(err.get('input'))}")
+    return problems
 
 
 class _Record(BaseModel):
@@ -101,9 +145,142 @@ class RunRecord(_Record):
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> RunRecord:
-        """Read and validate a record; errors name the field."""
-        text = Path(path).read_text(encoding="utf-8")
-        return cls.model_validate(json.loads(text))
+        """Read and validate a record.
+
+        Raises
+        ------
+        RunRecordError
+            If the file is missing, unreadable, not UTF-8, not JSON or breaks
+            schema 1; the message lists every problem with its field path.
+        """
+        path = Path(path)
+        source = str(path)
+        try:
+            raw = path.read_bytes()
+        except FileNotFoundError:
+            raise RunRecordError([f"<file>: no such file {source!r}"], source) from None
+        except IsADirectoryError:
+            raise RunRecordError(
+                [f"<file>: {source!r} is a directory, expected a run record (.json)"], source
+            ) from None
+        except OSError as exc:
+            raise RunRecordError(
+                [f"<file>: cannot read {source!r}: {exc.strerror or exc}"], source
+            ) from None
+        try:
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise RunRecordError(
+                [f"<file>: not valid UTF-8 (byte {exc.start}: {raw[exc.start : exc.start + 1]!r})"],
+                source,
+            ) from None
+        try:
+            # NaN and infinities parse (log-weights of dead particles are -Infinity);
+            # the typed fields reject them.
+            data = json.loads(text)
+        except RecursionError:
+            raise RunRecordError(["<file>: nesting too deep"], source) from None
+        except json.JSONDecodeError as exc:
+            raise RunRecordError(
+                [f"<file>: invalid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}"],
+                source,
+            ) from None
+        except ValueError as exc:  # e.g. an integer of more than 4300 digits
+            raise RunRecordError([f"<file>: {exc}"], source) from None
+        try:
+            return cls.model_validate(data)
+        except ValidationError as exc:
+            raise RunRecordError(_validation_problems(exc), source) from None
+        except RecursionError:
+            raise RunRecordError(["<file>: nesting too deep"], source) from None
+
+    def posterior_trackers(self) -> list[dict[str, Any]]:
+        """Return the jammer posterior of ``extra["posterior"]``, checked.
+
+        Each tracker needs ``xy``, ``radius_m``, ``power_w`` and
+        ``log_weights`` of one common length (at least one particle), finite
+        particles and at least one finite log-weight (``-inf`` marks a dead
+        particle; NaN and ``+inf`` are refused).
+
+        Returns
+        -------
+        list of dict
+            The trackers, as stored.
+
+        Raises
+        ------
+        RunRecordError
+            If the record holds no posterior or a malformed one; the message
+            names the field, e.g. ``extra.posterior.trackers[0].log_weights``.
+        """
+        posterior = self.extra.get("posterior", {})
+        if not isinstance(posterior, dict):
+            raise RunRecordError(
+                [
+                    f"extra.posterior: expected an object with a 'trackers' list, "
+                    f"got {_short(posterior)}"
+                ]
+            )
+        trackers = posterior.get("trackers", [])
+        if not isinstance(trackers, list):
+            raise RunRecordError(
+                [f"extra.posterior.trackers: expected a list, got {_short(trackers)}"]
+            )
+        if not trackers:
+            raise RunRecordError(
+                [
+                    "extra.posterior.trackers: the record holds no jammer posterior (empty); "
+                    "only runs of the bai policy that met a jammer have one"
+                ]
+            )
+        problems = []
+        for i, tracker in enumerate(trackers):
+            try:
+                _TrackerDump.model_validate(tracker)
+            except ValidationError as exc:
+                problems += _validation_problems(exc, f"extra.posterior.trackers[{i}].")
+        if problems:
+            raise RunRecordError(problems)
+        return trackers
+
+
+FiniteFloat = Annotated[StrictFloat, Field(allow_inf_nan=False)]
+FinitePositive = Annotated[StrictFloat, Field(gt=0, allow_inf_nan=False)]
+
+
+class _HistoryDump(BaseModel):
+    model_config = ConfigDict(extra="allow", allow_inf_nan=True)
+
+    step: Annotated[StrictInt, Field(ge=0)]
+    mean: Annotated[list[StrictFloat], Field(min_length=2)]
+    ess: StrictFloat
+
+
+class _TrackerDump(BaseModel):
+    """One tracker of ``extra["posterior"]`` as the agent's ``posterior_dump`` writes it."""
+
+    model_config = ConfigDict(extra="allow", allow_inf_nan=True)
+
+    xy: list[tuple[FiniteFloat, FiniteFloat]]
+    radius_m: list[FinitePositive]
+    power_w: list[FinitePositive]
+    log_weights: Annotated[list[StrictFloat], Field(min_length=1)]
+    history: list[_HistoryDump] = []
+
+    @model_validator(mode="after")
+    def _consistent(self) -> _TrackerDump:
+        n = len(self.log_weights)
+        for name in ("xy", "radius_m", "power_w"):
+            if len(getattr(self, name)) != n:
+                raise ValueError(
+                    f"{name}: expected one entry per particle ({n}, as log_weights), "
+                    f"got {len(getattr(self, name))}"
+                )
+        if any(w != w or w == float("inf") for w in self.log_weights):
+            raise ValueError("log_weights: NaN or +inf is not a log-weight")
+        if all(w == float("-inf") for w in self.log_weights):
+            raise ValueError("log_weights: every particle has weight 0 (all -inf)")
+        return self
 
 
 def library_versions() -> dict[str, str]:
