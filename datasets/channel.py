@@ -20,8 +20,9 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import torch
-from gdbn.datasets.scenario import Scenario
 from torch import Tensor
+
+from gdbn.datasets.scenario import Scenario
 
 __all__ = [
     "Channel",

@@ -16,6 +16,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+
 from gdbn.datasets.scenario import Scenario, parse_scenario
 from gdbn.datasets.tour import distance_matrix, solve_tour
 
