@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from typing import Any
 
 import numpy as np
@@ -71,6 +72,17 @@ class ActiveInferenceAgent:
         disk on top of its interference cost: constraint (5d) made soft, so
         the agent prefers a detour of up to this many metres per metre of
         exposure avoided.
+    switch_margin_m : float
+        Hysteresis of the word choice: the rest of the evasive path being
+        flown is kept unless another candidate is cheaper by this many metres
+        (plus 2% of its cost), so near-equal detours do not alternate.
+    rescue_after_steps, rescue_exposure_m : int, float
+        After this many consecutive jammed steps, when every candidate of the
+        words would still spend more than ``rescue_exposure_m`` expected
+        metres inside the disks, the disks' tangent-arc paths (radial exit
+        first) are scored too. A short chord through a disk is informative
+        (a second boundary crossing away from the entry localises the jammer
+        and shortens every later detour), a long one is not.
     seed : int
         Seed of the particle systems and the plan samples.
     """
@@ -85,6 +97,9 @@ class ActiveInferenceAgent:
         scales: tuple[float, ...] = (1.05, 1.2, 1.4, 1.7),
         replan_every: int = 4,
         violation_cost_m: float = 50.0,
+        switch_margin_m: float = 10.0,
+        rescue_after_steps: int = 10,
+        rescue_exposure_m: float = 2.0,
         seed: int = 0,
     ):
         self.world_model = world_model
@@ -94,7 +109,25 @@ class ActiveInferenceAgent:
         self.scales = tuple(scales)
         self.replan_every = replan_every
         self.violation_cost_m = violation_cost_m
+        self.switch_margin_m = switch_margin_m
+        self.rescue_after_steps = rescue_after_steps
+        self.rescue_exposure_m = rescue_exposure_m
         self.seed = seed
+
+    def get_params(self) -> dict[str, Any]:
+        """Return the agent's settings (recorded in every run record's ``extra["agent"]``)."""
+        return {
+            "seed": self.seed,
+            "n_particles": self.n_particles,
+            "n_plan_samples": self.n_plan_samples,
+            "plan_rounds": self.plan_rounds,
+            "scales": list(self.scales),
+            "replan_every": self.replan_every,
+            "violation_cost_m": self.violation_cost_m,
+            "switch_margin_m": self.switch_margin_m,
+            "rescue_after_steps": self.rescue_after_steps,
+            "rescue_exposure_m": self.rescue_exposure_m,
+        }
 
     # ------------------------------------------------------------------ fly
 
@@ -126,7 +159,15 @@ class ActiveInferenceAgent:
         obs, _ = env.reset(seed=int(scenario.seed))
         run = _Flight(self, env, known)
         run.loop(obs)
+        if run.dropped:
+            warnings.warn(
+                f"sensor dropout: {run.dropped} non-finite SINR observation(s) were skipped "
+                "(counted in the run record's dropped_observations)",
+                RuntimeWarning,
+                stacklevel=2,
+            )
         extra = {
+            "agent": self.get_params(),
             "order": run.flown_order,
             "plans": run.n_plans,
             "candidates_scored": run.candidates_scored,
@@ -199,6 +240,7 @@ class _Flight:
         self._estimate_version = 0
         self._planned_version = 0
         self.jammed_now = False
+        self.jammed_run = 0
         self.last_clear: np.ndarray | None = None
         self.active_path: np.ndarray | None = None
         self.stalls = 0
@@ -207,6 +249,7 @@ class _Flight:
         self._straight_only = False
         self.active_s = np.zeros(1)
         self.active_done_m = 0.0
+        self.active_goal: np.ndarray | None = None
 
     # ------------------------------------------------------------- planning
 
@@ -290,6 +333,15 @@ class _Flight:
             return
         self._evading = True
         candidates: list[np.ndarray] = [np.stack([pos, goal])]
+        # The rest of the word being flown competes too, and keeps its place
+        # unless another path is clearly cheaper: re-selecting from scratch at
+        # every step lets two near-equal detours (left and right of a disk)
+        # alternate and the UAV dither on the spot.
+        cont = self._continuation(pos, goal)
+        cont_index = None
+        if cont is not None:
+            cont_index = len(candidates)
+            candidates.append(cont)
         # Inside a disk the cheapest exit is often straight back out: also try
         # every word from the last clear point, reached by retracing the path.
         starts = [(pos, None)]
@@ -317,9 +369,61 @@ class _Flight:
             P = np.asarray([e["power_w"] for _, e in threats], dtype=np.float64)
             for s in self.agent.scales:
                 candidates.append(self.motion.plan_leg(pos, goal, J, R * s, P).numpy())
+        cost, exposure = self._score(candidates, threats)
+        leaves = self._leaves_area(candidates)
+        if cont_index is not None:
+            leaves[cont_index] = False  # already being flown: it stays inside
+        if (
+            self.jammed_run >= self.agent.rescue_after_steps
+            and float(np.where(leaves, np.inf, exposure).min()) > self.agent.rescue_exposure_m
+        ):
+            # The words have not taken the UAV out of a disk and none would
+            # soon (a word placed in the leg frame from a point at a disk's
+            # edge runs along the edge; the gap between a disk and the area's
+            # edge may be closed): add the words' limit shape, each disk
+            # hugged at a scaled radius (tangent, arc, tangent) on both sides,
+            # leaving radially first.
+            arcs = []
+            area = np.asarray(self.known.area_m, dtype=np.float64)
+            for _, est in threats:
+                for scale in self.agent.scales:
+                    for side in (1.0, -1.0):
+                        arc = _arc_path(pos, goal, np.asarray(est["position"], dtype=np.float64),
+                                        float(est["radius_m"]) * scale, side)
+                        if arc is not None:
+                            # held inside the area (where the env holds the UAV)
+                            arcs.append(np.clip(arc, 0.0, area))
+            if arcs:
+                candidates = candidates + arcs
+                cost = np.concatenate([cost, self._score(arcs, threats)[0]])
+                leaves = np.concatenate([leaves, self._leaves_area(arcs)])
         self.candidates_scored += len(candidates)
-        lengths = np.array([_polyline_length(c) for c in candidates])
-        cost = lengths.copy()
+        # a path that leaves the area cannot be flown (the UAV is held at the
+        # edge): take it only if nothing else is left
+        cost = np.where(leaves, cost + 1e9, cost)
+        pick = int(np.argmin(cost))
+        if cont_index is not None:
+            c_cont = float(cost[cont_index])
+            if float(cost[pick]) > c_cont - self.agent.switch_margin_m - 0.02 * c_cont:
+                pick = cont_index
+        best = candidates[pick]
+        # the chosen word is executed through the attractor a horizon at a
+        # time (closed loop from wherever the UAV is), not all at once
+        seg = np.hypot(*np.diff(best, axis=0).T)
+        self.active_path = best
+        self.active_s = np.concatenate([[0.0], np.cumsum(seg)])
+        self.active_done_m = 0.0
+        self.active_goal = goal.copy()
+        self.queue = []
+        self._refill()
+        self._last_evasion_step = int(self.base._step)
+
+    def _score(
+        self, candidates: list[np.ndarray], threats: list[tuple[int, dict]]
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Return the expected cost (m) and expected metres inside the disks of candidates."""
+        cost = np.array([_polyline_length(c) for c in candidates])
+        exposure = np.zeros(len(candidates))
         padded = _pad(candidates)
         for k, est in threats:
             parts, logw = self.localiser.posterior(k)
@@ -329,12 +433,15 @@ class _Flight:
             # objective (5) prices the interference; constraint (5d) forbids the
             # disk itself (the SINR there is below Gamma_min), priced per metre
             per_m = watts_per_m * self.metres_per_watt + self.agent.violation_cost_m
-            cost = cost + risk.exposure_m.numpy() * per_m
-        # a path that leaves the area cannot be flown (the UAV is held at the
-        # edge): take it only if nothing else is left
+            exp_m = risk.exposure_m.numpy()
+            exposure = exposure + exp_m
+            cost = cost + exp_m * per_m
+        return cost, exposure
+
+    def _leaves_area(self, candidates: list[np.ndarray]) -> np.ndarray:
         width, height = self.known.area_m
         tol = 1e-6
-        leaves = np.array(
+        return np.array(
             [
                 bool(
                     (c[:, 0] < -tol).any() or (c[:, 1] < -tol).any()
@@ -343,17 +450,29 @@ class _Flight:
                 for c in candidates
             ]
         )
-        cost = np.where(leaves, cost + 1e9, cost)
-        best = candidates[int(np.argmin(cost))]
-        # the chosen word is executed through the attractor a horizon at a
-        # time (closed loop from wherever the UAV is), not all at once
-        seg = np.hypot(*np.diff(best, axis=0).T)
-        self.active_path = best
-        self.active_s = np.concatenate([[0.0], np.cumsum(seg)])
-        self.active_done_m = 0.0
-        self.queue = []
-        self._refill()
-        self._last_evasion_step = int(self.base._step)
+
+    def _continuation(self, pos: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
+        """Return the unflown rest of the active evasive path from ``pos`` (None without one)."""
+        path = self.active_path
+        if path is None or self.active_goal is None or len(path) < 2:
+            return None
+        if float(np.hypot(*(self.active_goal - goal))) > 1e-6:
+            return None
+        s_all = self.active_s
+        a, b = path[:-1], path[1:]
+        ab = b - a
+        l2 = np.maximum((ab * ab).sum(1), 1e-12)
+        u = np.clip(((pos - a) * ab).sum(1) / l2, 0.0, 1.0)
+        foot = a + u[:, None] * ab
+        dist = np.hypot(*(foot - pos).T)
+        s_foot = s_all[:-1] + u * np.sqrt(l2)
+        # only the part already handed to the attractor can be where the UAV is
+        dist = np.where(s_foot <= self.active_done_m + 1e-6, dist, np.inf)
+        i = int(np.argmin(dist))
+        if not np.isfinite(dist[i]) or dist[i] > 2.0 * self.HORIZON_M:
+            return None
+        rest = path[i + 1 :]
+        return np.vstack([pos[None], rest]) if len(rest) else None
 
     def _refill(self) -> None:
         """Execute the next horizon of the active evasive path through the attractor."""
@@ -481,6 +600,7 @@ class _Flight:
         self.sinr_db.append(z)
         # the UAV knows the nominal SINR of every position (mission information)
         self.jammed_now = z < float(self._nominal_db(pos)) - self.localiser.jam_threshold_db
+        self.jammed_run = self.jammed_run + 1 if self.jammed_now else 0
         if not self.jammed_now:
             self.last_clear = pos.copy()
         info = self.detector.step(z)
@@ -547,6 +667,43 @@ def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
     L2 = float(ab @ ab)
     u = 0.0 if L2 == 0 else min(max(float((p - a) @ ab) / L2, 0.0), 1.0)
     return float(np.hypot(*(p - (a + u * ab))))
+
+
+def _arc_path(
+    start: np.ndarray, goal: np.ndarray, centre: np.ndarray, radius: float, side: float,
+    spacing_m: float = 2.0,
+) -> np.ndarray | None:
+    """Shortest path from ``start`` to ``goal`` around one disk on one side (None: not needed).
+
+    A start inside the disk first moves radially to its edge; a goal inside it
+    is reached radially from the edge. ``side`` +1 goes counter-clockwise
+    around the centre, -1 clockwise.
+    """
+    def polar(p: np.ndarray) -> tuple[float, float]:
+        v = p - centre
+        return float(np.hypot(*v)), math.atan2(v[1], v[0])
+
+    d_s, a_s = polar(start)
+    d_g, a_g = polar(goal)
+    if radius <= 0 or (d_s >= radius and d_g >= radius
+                       and _segment_distance(centre, start, goal) >= radius):
+        return None
+    head, tail = [start], [goal]
+    if d_s < radius:  # leave radially
+        t_s = a_s
+        head.append(centre + radius * np.array([math.cos(a_s), math.sin(a_s)]))
+    else:
+        t_s = a_s + side * math.acos(min(radius / d_s, 1.0))
+    if d_g < radius:
+        t_g = a_g
+        tail.insert(0, centre + radius * np.array([math.cos(a_g), math.sin(a_g)]))
+    else:
+        t_g = a_g - side * math.acos(min(radius / d_g, 1.0))
+    sweep = (side * (t_g - t_s)) % (2.0 * math.pi)
+    n = max(2, int(math.ceil(sweep * radius / spacing_m)) + 1)
+    ang = t_s + side * np.linspace(0.0, sweep, n)
+    arc = centre + radius * np.stack([np.cos(ang), np.sin(ang)], -1)
+    return np.vstack([np.asarray(head), arc, np.asarray(tail)])
 
 
 def _polyline_length(poly: np.ndarray) -> float:
