@@ -433,13 +433,23 @@ def _fly_task(task: dict[str, Any]) -> dict[str, Any]:
 def _row(task: dict[str, Any], scenario: Any, record: Any) -> dict[str, Any]:
     traj = np.asarray(record.trajectory, dtype=float)
     est = np.array([e.position for e in record.jammer_estimates], dtype=float).reshape(-1, 2)
-    true_xy, encountered, errors = [], [], []
+    means = np.array((record.extra or {}).get("jammer_posterior_means", []),
+                     dtype=float).reshape(-1, 2)
+    true_xy, encountered, errors, errors_mean = [], [], [], []
     for j in scenario.jammers:
         p = np.asarray(j.position, dtype=float)
         true_xy.append(p)
         d_path = np.hypot(*(traj - p).T) if len(traj) else np.array([np.inf])
         encountered.append(bool(d_path.min() <= j.radius_m))
-        errors.append(float(np.hypot(*(est - p).T).min()) if len(est) else math.nan)
+        if len(est):
+            # the estimate matched to this jammer is the nearest theta*; its
+            # tracker's posterior mean (MMSE) is scored beside it
+            k = int(np.argmin(np.hypot(*(est - p).T)))
+            errors.append(float(np.hypot(*(est[k] - p))))
+            errors_mean.append(float(np.hypot(*(means[k] - p))) if k < len(means) else math.nan)
+        else:
+            errors.append(math.nan)
+            errors_mean.append(math.nan)
     enc_err = np.array([e for e, hit in zip(errors, encountered, strict=True) if hit])
     true_xy = np.asarray(true_xy, dtype=float).reshape(-1, 2)
     q = (record.extra or {}).get("qlearning", {})
@@ -479,6 +489,7 @@ def _row(task: dict[str, Any], scenario: Any, record: Any) -> dict[str, Any]:
         "jammer_true_y": true_xy[:, 1].tolist(),
         "jammer_encountered": encountered,
         "jammer_error_m": errors,
+        "jammer_error_mean_m": errors_mean,
         "estimate_x": est[:, 0].tolist(),
         "estimate_y": est[:, 1].tolist(),
         "training_episodes": len(training),
@@ -500,6 +511,7 @@ def result_schema():
         ("detections", i64), ("n_estimates", i64), ("n_encountered", i64), ("loc_rmse_m", f64),
         ("jammer_true_x", pa.list_(f64)), ("jammer_true_y", pa.list_(f64)),
         ("jammer_encountered", pa.list_(pa.bool_())), ("jammer_error_m", pa.list_(f64)),
+        ("jammer_error_mean_m", pa.list_(f64)),
         ("estimate_x", pa.list_(f64)), ("estimate_y", pa.list_(f64)),
         ("training_episodes", i64), ("learning_interference_w", f64),
         ("interference_reduction", f64), ("time_ratio_vs_expert", f64),
@@ -524,6 +536,7 @@ _POINT_METRICS: dict[str, str] = {
     "interference_ratio_vs_qlearning": "pooled",
     "interference_ratio_vs_qlearning_learning": "pooled",
     "loc_rmse_m": "pooled",
+    "loc_rmse_posterior_mean_m": "pooled",
 }
 
 
@@ -866,6 +879,17 @@ def _ratio_of_sums(a: np.ndarray, b: np.ndarray) -> Callable[[np.ndarray], float
     return stat
 
 
+def _pooled_rmse(errs: list[np.ndarray]) -> Callable[[np.ndarray], float]:
+    """RMSE over the encountered jammers of the scenarios ``idx`` (inf if one was missed)."""
+    def stat(idx: np.ndarray) -> float:
+        e = np.concatenate([errs[i] for i in idx]) if len(idx) else np.array([])
+        if e.size == 0:
+            return math.nan
+        return float(np.sqrt(np.mean(e**2))) if np.isfinite(e).all() else math.inf
+
+    return stat
+
+
 def summarise(rows: list[dict[str, Any]], suite: Suite) -> dict[str, Any]:
     """Per point and policy: mean and 95% interval of every metric; the suite's checks."""
     out, checks = [], []
@@ -904,18 +928,15 @@ def summarise(rows: list[dict[str, Any]], suite: Suite) -> dict[str, Any]:
                 metrics["interference_ratio_vs_qlearning_learning"] = _bootstrap(
                     _ratio_of_sums(i_p, i_ql), len(prs), seed + 11)
             if p == "bai":
-                errs = [np.array([e for e, hit in zip(r["jammer_error_m"],
-                                                       r["jammer_encountered"], strict=True)
-                                  if hit], dtype=float) for r in prs]
-
-                def rmse(idx: np.ndarray, errs=errs) -> float:
-                    e = np.concatenate([errs[i] for i in idx]) if len(idx) else np.array([])
-                    if e.size == 0:
-                        return math.nan
-                    return float(np.sqrt(np.mean(e**2))) if np.isfinite(e).all() else math.inf
-
-                if sum(e.size for e in errs):
-                    metrics["loc_rmse_m"] = _bootstrap(rmse, len(prs), seed + 13)
+                for metric, column, offset in (("loc_rmse_m", "jammer_error_m", 13),
+                                               ("loc_rmse_posterior_mean_m",
+                                                "jammer_error_mean_m", 17)):
+                    errs = [np.array([e for e, hit in zip(r[column], r["jammer_encountered"],
+                                                          strict=True) if hit], dtype=float)
+                            for r in prs]
+                    if sum(e.size for e in errs):
+                        metrics[metric] = _bootstrap(_pooled_rmse(errs), len(prs),
+                                                     seed + offset)
             for m, (mean, lo, hi) in metrics.items():
                 out.append({**head, "policy": p, "metric": m, "n": len(prs),
                             "mean": mean, "ci_low": lo, "ci_high": hi})

@@ -49,11 +49,11 @@ def _series(summary: list[dict], sweep: str, policy: str, metric: str):
 
 
 def _band(ax: Any, summary: list[dict], sweep: str, policy: str, metric: str,
-          label: str | None = None) -> None:
+          label: str | None = None, **overrides: Any) -> None:
     x, m, lo, hi = _series(summary, sweep, policy, metric)
     if not x.size:
         return
-    style = dict(STYLE.get(policy, {}))
+    style = {**STYLE.get(policy, {}), **overrides}
     style["label"] = label or style.get("label", policy)
     ax.plot(x, m, ms=5, lw=1.5, **style)
     ax.fill_between(x, lo, hi, color=style.get("color"), alpha=0.2, lw=0)
@@ -130,7 +130,7 @@ def _localisation(figdir: Path, table: list[dict], summary: list[dict], sweep: s
                 label=f"{XLABEL.get(sweep, sweep).split()[-1]} = {x:g}")
     for radius, ls in ((10, "-"), (20, "--")):
         ax.add_patch(plt.Circle((0, 0), radius, fill=False, ec="red", ls=ls, lw=1))
-    ax.plot(0, 0, "o", mfc="none", mec="red", ms=10, mew=2, label="true jammer")
+    ax.plot(0, 0, "o", mfc="none", mec="red", ms=10, mew=2, label="true jammer", zorder=1)
     ax.set_aspect("equal")
     lim = 40.0
     ax.set_xlim(-lim, lim)
@@ -140,7 +140,9 @@ def _localisation(figdir: Path, table: list[dict], summary: list[dict], sweep: s
     ax.set_title("(a) estimates (squares) around the true jammer\n(circles: 10 m and 20 m)")
     ax.legend(fontsize=6, loc="upper right", ncol=2)
     ax = axes[1]
-    _band(ax, summary, sweep, "bai", "loc_rmse_m", label="RMSE of theta*")
+    _band(ax, summary, sweep, "bai", "loc_rmse_m", label="RMSE of theta* (eq. 20)")
+    _band(ax, summary, sweep, "bai", "loc_rmse_posterior_mean_m",
+          label="RMSE of the posterior mean", color="tab:purple", marker="D", ls=":")
     ax.axhline(20, color="red", ls="--", lw=1, label="20 m (paper)")
     ax.axhline(10, color="red", ls=":", lw=1, label="10 m (target)")
     ax.set_ylim(bottom=0)

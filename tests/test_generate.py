@@ -224,7 +224,10 @@ def _cli(out: Path, config: dict, *extra: str) -> list[str]:
 
 
 @pytest.mark.slow
-def test_sigkilled_job_resumes_to_the_uninterrupted_tables(tmp_path):
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("kill_after", [1, 4, 12])
+def test_sigkilled_job_resumes_to_the_uninterrupted_tables(kill_after, tmp_path):
+    # Killed at several points: right after the first shard, early, and past a third.
     config = dict(missions=60, regions=5, jammers=2, seed=3, shard_size=2)
     out = tmp_path / "killed"
     cmd = _cli(out, config, "--workers", "2")
@@ -234,7 +237,7 @@ def test_sigkilled_job_resumes_to_the_uninterrupted_tables(tmp_path):
     )
     try:
         deadline = time.monotonic() + 60
-        while len(list((out / "missions").glob("part-*.parquet"))) < 4:
+        while len(list((out / "missions").glob("part-*.parquet"))) < kill_after:
             assert proc.poll() is None, proc.communicate()
             assert time.monotonic() < deadline, "the job wrote no shards within 60 s"
             time.sleep(0.005)
