@@ -16,6 +16,8 @@ every policy on every scenario of every point through the executor layer
 - ``summary.csv``: mean and 95% interval per point, policy and metric
   (Student t for per-scenario means, a seeded percentile bootstrap over
   scenarios for pooled ratios and RMSE).
+- ``summary.md``: a Markdown table of the per-point means (values that miss
+  a check in bold), ready for a README.
 - ``summary.json``: the suite's checks (e.g. interference reduction >= 0.95 at
   every point), each with its measured value and pass/fail.
 - ``figures/``: interference and completion time against each sweep's
@@ -782,6 +784,7 @@ def evaluate(
         "checks": checks, "all_passed": all(c["passed"] for c in checks),
         "points": summary["rows"],
     })
+    atomic_write_text(root / "summary.md", summary_markdown(summary["rows"], checks, suite))
     if figures:
         from gdbn.inference import evaluation_plots
 
@@ -873,8 +876,10 @@ def _bootstrap(
 
 def _ratio_of_sums(a: np.ndarray, b: np.ndarray) -> Callable[[np.ndarray], float]:
     def stat(idx: np.ndarray) -> float:
-        den = b[idx].sum()
-        return float(a[idx].sum() / den) if den > 0 else math.nan
+        num, den = a[idx].sum(), b[idx].sum()
+        if den > 0:
+            return float(num / den)
+        return math.inf if num > 0 else math.nan
 
     return stat
 
@@ -969,6 +974,46 @@ def _write_summary_csv(path: Path, rows: list[dict[str, Any]]) -> None:
         writer.writerow({k: (repr(v) if isinstance(v, float) else v)
                          for k, v in r.items() if k in SUMMARY_COLUMNS})
     atomic_write_text(path, buf.getvalue())
+
+
+# (column title, policy, metric, format) of summary.md
+_MD_COLUMNS = (
+    ("I expert (W)", "expert", "total_interference_w", ".1e"),
+    ("I bai (W)", "bai", "total_interference_w", ".2e"),
+    ("I Q final (W)", "qlearning", "total_interference_w", ".2e"),
+    ("I Q learning (W)", "qlearning", "learning_interference_w", ".2e"),
+    ("I unaware (W)", "unaware", "total_interference_w", ".2e"),
+    ("reduction bai", "bai", "interference_reduction_pooled", ".3f"),
+    ("bai / Q final", "bai", "interference_ratio_vs_qlearning", ".3f"),
+    ("bai / Q learning", "bai", "interference_ratio_vs_qlearning_learning", ".3f"),
+    ("T bai / expert", "bai", "time_ratio_vs_expert", ".3f"),
+    ("T Q / expert", "qlearning", "time_ratio_vs_expert", ".3f"),
+    ("RMSE theta* (m)", "bai", "loc_rmse_m", ".1f"),
+    ("RMSE mean (m)", "bai", "loc_rmse_posterior_mean_m", ".1f"),
+    ("Q complete", "qlearning", "complete", ".2f"),
+)
+
+
+def summary_markdown(summary_rows: list[dict[str, Any]], checks: list[dict[str, Any]],
+                     suite: Suite) -> str:
+    """Return a Markdown table of the per-point means; values that miss a check are bold."""
+    policies = set(suite.flown_policies())
+    columns = [c for c in _MD_COLUMNS if c[1] in policies]
+    failed = {(c["point"], c["policy"], c["metric"]) for c in checks if not c["passed"]}
+    value = {(r["point"], r["policy"], r["metric"]): r["mean"] for r in summary_rows}
+    head = ["point", "N", "J", *[c[0] for c in columns]]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for point in suite.points:
+        first = next(r for r in summary_rows if r["point"] == point.name)
+        cells = [point.name, str(first["regions"]), str(first["jammers"])]
+        for _, policy, metric, fmt in columns:
+            v = value.get((point.name, policy, metric))
+            text = "—" if v is None or math.isnan(v) else format(v, fmt)
+            if (point.name, policy, metric) in failed:
+                text = f"**{text}**"
+            cells.append(text)
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def format_checks(checks: Sequence[dict[str, Any]]) -> str:

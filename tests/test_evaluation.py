@@ -153,6 +153,8 @@ def test_tiny_suite_writes_every_output_with_its_schema(tiny_run):
     assert float(mean_i["mean"]) == pytest.approx(np.mean(values))
     assert float(mean_i["ci_low"]) <= float(mean_i["mean"]) <= float(mean_i["ci_high"])
 
+    table_md = (out / "summary.md").read_text().splitlines()
+    assert table_md[0].startswith("| point | N | J |") and len(table_md) == 2 + 2
     checks = json.loads((out / "summary.json").read_text())["checks"]
     assert [c["point"] for c in checks] == ["J1", "J2"] and all(c["passed"] for c in checks)
     state = json.loads((out / "evaluation.json").read_text())
