@@ -43,3 +43,29 @@ def die_writing_shard(victim_name: str, marker: str) -> None:
 
     # _shard_task looks the writer up as a module global at call time.
     gen._atomic_write_bytes = write_or_die
+
+
+def die_flying(victim_id: str, marker: str) -> None:
+    """Process-pool initializer: the first attempt at flight ``victim_id`` kills its worker.
+
+    ``victim_id`` is a flight id of :func:`gdbn.inference.evaluation.plan_tasks`
+    (``"<point>/<seed>-<policy>"``); ``marker`` makes it happen exactly once.
+    """
+    import gdbn.inference.evaluation as ev
+    from gdbn.executors import _worker_initializer
+
+    _worker_initializer()
+    real_scenario_of = ev._scenario_of
+
+    def scenario_or_die(task: dict):
+        if task["id"] == victim_id:
+            try:
+                fd = os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+            except FileExistsError:
+                return real_scenario_of(task)  # the retry flies normally
+            os.close(fd)
+            os._exit(1)
+        return real_scenario_of(task)
+
+    # _fly_task looks the scenario builder up as a module global at call time.
+    ev._scenario_of = scenario_or_die

@@ -320,3 +320,86 @@ def test_sigkilled_evaluation_resumes_to_the_uninterrupted_results(
     assert done.returncode == 0, done.stderr
     assert "resumed from disk" in done.stdout
     assert _table(out) == _table(reference)
+
+
+class DyingFlightPool:
+    """Executor factory: two-worker pools where the first attempt at one flight kills its worker."""
+
+    def __init__(self, hooks, victim_id: str, marker: Path):
+        import multiprocessing
+
+        from gdbn.executors import DEFAULT_START_METHOD
+
+        self.context = multiprocessing.get_context(DEFAULT_START_METHOD)
+        self.hooks, self.victim_id, self.marker = hooks, victim_id, str(marker)
+        self.max_workers = 2
+        self.pools_made = 0
+
+    def __call__(self):
+        from concurrent.futures import ProcessPoolExecutor
+
+        self.pools_made += 1
+        return ProcessPoolExecutor(2, mp_context=self.context, initializer=self.hooks.die_flying,
+                                   initargs=(self.victim_id, self.marker))
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(240)
+def test_a_worker_dying_mid_flight_is_retried_and_reported(tiny_run, model_dir, tmp_path,
+                                                          monkeypatch, caplog):
+    import importlib
+
+    monkeypatch.syspath_prepend(str(Path(__file__).parent))  # workers import the hook by name
+    hooks = importlib.import_module("gdbn_fault_hooks")
+    reference, _ = tiny_run
+    suite = tmp_path / "tiny.toml"
+    suite.write_text(TINY)
+    marker = tmp_path / "died"
+    pool = DyingFlightPool(hooks, "J2/0001-bai", marker)
+    out = tmp_path / "out"
+    with caplog.at_level("WARNING", logger="gdbn.inference.evaluation"):
+        report = evaluate(suite, out, model_dir=model_dir, executor=pool, figures=False)
+    assert marker.exists(), "the fault did not fire"
+    assert report.worker_deaths == 1 and report.retried >= 1 and pool.pools_made == 2
+    assert "1 worker death(s)" in caplog.text
+    state = json.loads((out / "evaluation.json").read_text())
+    assert state["worker_deaths"] == 1 and state["retried"] == report.retried
+    assert _table(out) == _table(reference)
+
+
+def test_a_full_disk_while_writing_results_is_a_clear_error(tmp_path, monkeypatch):
+    import gdbn.inference.evaluation as ev
+
+    real = ev.atomic_write_text
+
+    def full(path, text):
+        if Path(path).name == "results.parquet" or "runs" in Path(path).parts:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(path, text)
+
+    monkeypatch.setattr(ev, "atomic_write_text", full)
+    suite = tmp_path / "s.toml"
+    suite.write_text('schema = 1\nname = "s"\npolicies = ["expert"]\n'
+                     '[[points]]\nname = "a"\nregions = 3\njammers = 1\n')
+    r = runner.invoke(app, ["evaluate", "--suite", str(suite), "--out", str(tmp_path / "out"),
+                            "--workers", "1"])
+    assert r.exit_code == 2 and "No space left on device" in r.output, r.output
+    assert "Traceback" not in r.output
+    assert not list((tmp_path / "out" / "runs").rglob("*.json"))
+    assert not (tmp_path / "out" / "results.parquet").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_dask_cluster_evaluation_equals_the_inline_run(tiny_run, model_dir, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    reference, _ = tiny_run
+    suite = tmp_path / "tiny.toml"
+    suite.write_text(TINY)
+    out = tmp_path / "dask"
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  host="127.0.0.1", dashboard_address=None) as cluster:
+        cmd = _cli(suite, model_dir, out, "--scheduler", cluster.scheduler_address)
+        done = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=240)
+    assert done.returncode == 0, done.stderr
+    assert _table(out) == _table(reference)
