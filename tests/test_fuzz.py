@@ -1095,6 +1095,167 @@ def test_demo_bad_arguments(data):
 
 
 # ---------------------------------------------------------------------------
+# gdbn evaluate: suite files mutated in known-invalid ways, and bad options
+
+SUITE = {
+    "schema": 1,
+    "name": "fz",
+    "policies": ["expert"],
+    "seeds_per_point": 2,
+    "episode": None,
+    "checks": [{"policy": "expert", "metric": "complete", "op": ">=", "value": 1.0}],
+    "points": [
+        {"name": "a", "sweep": "regions", "regions": 3, "jammers": 1},
+        {"name": "b", "sweep": "regions", "regions": 4, "jammers": 1},
+    ],
+}
+SUITE_KEYS = ("schema", "name", "policies", "seeds_per_point", "seed_base", "agent", "qlearning",
+              "episode", "checks", "points", "description")
+POINT_INTS = {"regions": (1, 200), "jammers": (0, 50)}
+
+
+@st.composite
+def bad_suites(draw):
+    """(TOML bytes, names the message must hold one of) for an invalid suite."""
+    import tomli_w
+
+    suite = json.loads(json.dumps({k: v for k, v in SUITE.items() if v is not None}))
+    what = draw(st.sampled_from([
+        "unknown_top", "missing", "seeds", "policy", "point_int", "point_unknown",
+        "point_missing", "duplicate", "episode", "metric", "qlearning", "agent", "schema",
+        "files", "bytes", "toml", "deep",
+    ]))
+    if what == "unknown_top":
+        key = draw(st.from_regex(r"[a-z][a-z_]{0,10}", fullmatch=True).filter(
+            lambda k: k not in SUITE_KEYS and k != "base_dir"))
+        suite[key] = draw(st.one_of(st.integers(), text(), st.booleans()))
+        names = (key,)
+    elif what == "missing":
+        key = draw(st.sampled_from(["name", "policies", "points"]))
+        del suite[key]
+        names = (key,)
+    elif what == "seeds":
+        suite["seeds_per_point"] = draw(st.one_of(
+            st.integers(max_value=0), st.integers(min_value=1001), text(min_size=1),
+            st.floats(allow_nan=False, allow_infinity=False), st.booleans(),
+            st.lists(st.integers(), max_size=3)))
+        names = ("seeds_per_point",)
+    elif what == "policy":
+        bad = draw(text(min_size=1).filter(lambda p: p not in POLICIES))
+        suite["policies"] = ["expert", bad]
+        names = ("policies[1]",)
+    elif what == "point_int":
+        k = draw(st.integers(0, 1))
+        key = draw(st.sampled_from(sorted(POINT_INTS)))
+        low, high = POINT_INTS[key]
+        suite["points"][k][key] = draw(st.one_of(
+            bad_int(low, high), text(min_size=1), st.floats(allow_nan=False,
+                                                            allow_infinity=False)))
+        names = (f"points[{k}].{key}",)
+    elif what == "point_unknown":
+        k = draw(st.integers(0, 1))
+        key = draw(st.from_regex(r"[a-z][a-z_]{0,10}", fullmatch=True).filter(
+            lambda x: x not in {"name", "sweep", "regions", "jammers", "seeds", "files", "x"}))
+        suite["points"][k][key] = 1
+        names = (f"points[{k}].{key}",)
+    elif what == "point_missing":
+        k = draw(st.integers(0, 1))
+        key = draw(st.sampled_from(["regions", "jammers", "name"]))
+        del suite["points"][k][key]
+        names = (f"points[{k}]",)
+    elif what == "duplicate":
+        suite["points"][1]["name"] = "a"
+        names = ("points",)
+    elif what == "episode":
+        suite["policies"] = ["expert", "bai"]
+        suite["episode"] = {"point": draw(st.from_regex(r"[a-z][a-z0-9]{1,6}", fullmatch=True))}
+        names = ("episode.point",)
+    elif what == "metric":
+        bad = draw(st.from_regex(r"[a-z_]{1,12}", fullmatch=True).filter(
+            lambda m: m not in {"complete", "detections", "jammed_steps"}))
+        suite["checks"][0]["metric"] = bad + "_x"
+        names = ("checks[0].metric",)
+    elif what == "qlearning":
+        key = draw(st.from_regex(r"[a-z][a-z_]{0,10}", fullmatch=True))
+        suite["qlearning"] = {key + "_zz": 1}
+        names = ("qlearning",)
+    elif what == "agent":
+        suite["agent"] = {"n_particles": draw(st.one_of(
+            st.integers(max_value=9), st.integers(min_value=100_001), text(min_size=1)))}
+        names = ("agent.n_particles",)
+    elif what == "schema":
+        suite["schema"] = draw(st.one_of(st.integers().filter(lambda v: v != 1), text(),
+                                         st.floats(allow_nan=False, allow_infinity=False)))
+        names = ("schema",)
+    elif what == "files":
+        k = draw(st.integers(0, 1))
+        suite["points"][k] = {"name": suite["points"][k]["name"],
+                              "files": [draw(st.from_regex(r"[a-z]{1,8}", fullmatch=True))
+                                        + draw(st.sampled_from([".json", ".toml", ".yaml"]))]}
+        names = (f"points[{k}].files[0]",)
+    elif what == "bytes":
+        raw = tomli_w.dumps(suite).encode()
+        cut = draw(st.integers(0, len(raw)))
+        return raw[:cut] + b"\xff\xfe" + raw[cut:], ("<file>",)
+    elif what == "toml":
+        raw = tomli_w.dumps(suite).encode()
+        junk = draw(st.sampled_from([b"[[", b"= 1", b"name = ", b'"unterminated', b"[points"]))
+        return raw + b"\n" + junk + b"\n", ("<file>",)
+    else:  # deep nesting inside a field, or in the document itself
+        depth = draw(DEPTHS)
+        value = "[" * depth + "1" + "]" * depth
+        raw = tomli_w.dumps(suite).replace("seeds_per_point = 2", f"seeds_per_point = {value}")
+        return raw.encode(), ("seeds_per_point", "<file>")
+    return tomli_w.dumps(suite).encode(), names
+
+
+@FUZZ
+@given(data=st.data())
+def test_evaluate_bad_suites_and_arguments(data):
+    with workdir() as root:
+        suite = root / "suite.toml"
+        suite.write_bytes(tomli_w_dumps(SUITE))
+        out = root / "out"
+        args = ["--suite", suite, "--out", out, "--workers", 1]
+        what = data.draw(st.sampled_from(["suite"] * 3 + ["option", "suffix", "out", "model"]))
+        if what == "suite":
+            raw, names = data.draw(bad_suites())
+            suite.write_bytes(raw)
+        elif what == "option":
+            extra, names = data.draw(bad_option({"--workers": (1, None, ("--workers",))},
+                                                {"--suite", "--out", "--model", "--workers",
+                                                 "--scheduler", "--progress", "--no-progress"}))
+            args = ["--suite", suite, "--out", out, *extra]
+        elif what == "suffix":
+            name = data.draw(st.from_regex(r"[a-z]{1,8}(\.(json|yaml|txt|tom))?", fullmatch=True))
+            args[1], names = name, ("--suite",)
+        elif what == "out":
+            out.write_text("a file")
+            names = ("--out",)
+        else:
+            args += ["--model", root / data.draw(st.sampled_from(["none", "suite.toml"]))]
+            names = ("--model",)
+        before = tree(root)
+        result = invoke("evaluate", *args)
+        assert tree(root) == before, "a refused evaluation left files behind"
+    assert_usage_error(result, names)
+
+
+def tomli_w_dumps(data: dict) -> bytes:
+    import tomli_w
+
+    return tomli_w.dumps({k: v for k, v in data.items() if v is not None}).encode()
+
+
+def test_the_fuzzed_suite_starts_valid(tmp_path):
+    from gdbn.inference.evaluation import load_suite
+
+    path = tmp_path / "s.toml"
+    path.write_bytes(tomli_w_dumps(SUITE))
+    assert [p.name for p in load_suite(path).points] == ["a", "b"]
+
+
+# ---------------------------------------------------------------------------
 # Regressions: the bugs the fuzzing found, one explicit case each
 
 
