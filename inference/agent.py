@@ -247,6 +247,8 @@ class _Flight:
         self._best_goal_dist = math.inf
         self._best_goal_step = 0
         self._straight_only = False
+        self._fallback = False
+        self._fallback_tried = False
         self.active_s = np.zeros(1)
         self.active_done_m = 0.0
         self.active_goal: np.ndarray | None = None
@@ -313,6 +315,8 @@ class _Flight:
         self._best_goal_dist = math.inf
         self._best_goal_step = int(self.base._step)
         self._straight_only = False
+        self._fallback = False
+        self._fallback_tried = False
         if self.plan:
             self.goal_target = self.plan[0]
             self.goal = self.targets[self.goal_target]
@@ -321,8 +325,14 @@ class _Flight:
             self.goal = self.home
         self._plan_leg()
 
-    def _plan_leg(self) -> None:
-        """Choose the current leg's path: nominal, or the least risky evasive word."""
+    def _plan_leg(self, least_exposed: bool = False) -> None:
+        """Choose the current leg's path: nominal, or the least risky evasive word.
+
+        With ``least_exposed`` (after a stall) the candidate of least expected
+        exposure is taken (length only breaks ties) and kept for the leg.
+        """
+        if self._fallback and not least_exposed:
+            return
         pos = np.asarray(self.base.position, dtype=np.float64)
         goal = self.goal
         threats = [] if self._straight_only else self._threats(pos, goal)
@@ -373,7 +383,7 @@ class _Flight:
         leaves = self._leaves_area(candidates)
         if cont_index is not None:
             leaves[cont_index] = False  # already being flown: it stays inside
-        if (
+        if least_exposed or (
             self.jammed_run >= self.agent.rescue_after_steps
             and float(np.where(leaves, np.inf, exposure).min()) > self.agent.rescue_exposure_m
         ):
@@ -395,14 +405,19 @@ class _Flight:
                             arcs.append(np.clip(arc, 0.0, area))
             if arcs:
                 candidates = candidates + arcs
-                cost = np.concatenate([cost, self._score(arcs, threats)[0]])
+                arc_cost, arc_exp = self._score(arcs, threats)
+                cost = np.concatenate([cost, arc_cost])
+                exposure = np.concatenate([exposure, arc_exp])
                 leaves = np.concatenate([leaves, self._leaves_area(arcs)])
         self.candidates_scored += len(candidates)
         # a path that leaves the area cannot be flown (the UAV is held at the
         # edge): take it only if nothing else is left
         cost = np.where(leaves, cost + 1e9, cost)
         pick = int(np.argmin(cost))
-        if cont_index is not None:
+        if least_exposed:
+            lengths = np.array([_polyline_length(c) for c in candidates])
+            pick = int(np.argmin(np.where(leaves, np.inf, exposure + 1e-3 * lengths)))
+        elif cont_index is not None:
             c_cont = float(cost[cont_index])
             if float(cost[pick]) > c_cont - self.agent.switch_margin_m - 0.02 * c_cont:
                 pick = cont_index
@@ -570,8 +585,16 @@ class _Flight:
         step = int(self.base._step)
         if d < self._best_goal_dist - 0.5:
             self._best_goal_dist, self._best_goal_step = d, step
+        elif step - self._best_goal_step > self.STALL_STEPS and not self._fallback_tried:
+            # first fall back to the least exposed path that stays in the area
+            self._fallback_tried = True
+            self.stalls += 1
+            self._best_goal_step = step
+            self._fallback = True
+            self._plan_leg(least_exposed=True)
         elif step - self._best_goal_step > self.STALL_STEPS and not self._straight_only:
             self._straight_only = True
+            self._fallback = False
             self.stalls += 1
             self.active_path = None
             self.queue = [self.goal.copy()]
