@@ -667,6 +667,7 @@ class ExpertPlanner:
             [scenario.start] + [t.position for t in scenario.targets], dtype=np.float64
         )
         self.live = np.array([True] + [t.appear_step == 0 for t in scenario.targets])
+        self.area_m = np.asarray(scenario.area_m, dtype=np.float64)
         self.field = _RadioField(scenario)
         self.plan_field = _RadioField(scenario, radius_pad_m=self.margin_m)
         self._costs: dict[int, np.ndarray] = {}
@@ -770,6 +771,10 @@ class ExpertPlanner:
             self._forbidden = f.violation(f.signal_w(far), worst)
         return self._forbidden
 
+    def _leaves_area(self, poly: np.ndarray) -> bool:
+        """Whether a polyline's vertices leave the area (the env would clip the UAV back in)."""
+        return bool(((poly < -1e-6) | (poly > self.area_m + 1e-6)).any())
+
     def _score(self, poly: np.ndarray) -> tuple[int, float]:
         """Score a leg: (number of (5d) violations, objective (5)) of its resampled points."""
         inter, viol = self.field.evaluate(resample_polyline(poly, self.step_m))
@@ -859,8 +864,9 @@ class ExpertPlanner:
         length = math.hypot(*(b - a))
         r_max = float(self.plan_field.radius_m.max()) if self.plan_field.n_jammers else 0.0
         pad = max(length / 3.0, 3.0 * r_max, 10.0 * self.grid_m)
-        lo = np.minimum(a, b) - pad
-        hi = np.maximum(a, b) + pad
+        # the UAV cannot leave the area (the env clips it), so neither may the grid
+        lo = np.maximum(np.minimum(a, b) - pad, 0.0)
+        hi = np.minimum(np.maximum(a, b) + pad, self.area_m)
         penalty = self._penalty()
         coarse = np.stack(
             np.meshgrid(*(np.linspace(lo[k], hi[k], 41) for k in range(2)), indexing="xy"), -1
@@ -967,13 +973,18 @@ class ExpertPlanner:
         subsets = [everyone]
         if f.gated and 0 < len(forbidden) < f.n_jammers:
             subsets.append(forbidden)  # cross the disks whose jammer leaves (5d) intact
+        left_area = False
         for allowed in subsets:
             path = self._tangent_path(a, b, allowed)
-            if path is not None:
+            if path is not None and self._leaves_area(path):
+                # a disk near the border: the tangent path's shortest side lies
+                # outside the area; the grid (bounded by the area) finds the other
+                left_area = True
+            elif path is not None:
                 candidates.append(path)
         scores = [self._score(p) for p in candidates]
         best = min(range(len(candidates)), key=lambda k: scores[k])
-        if scores[best][0] > 0 and (not f.gated or len(candidates) == 1):
+        if scores[best][0] > 0 and (not f.gated or len(candidates) == 1 or left_area):
             # Physical model (a smooth SINR field), or disks that separate the leg's
             # ends: the grid planner minimises violations first, the objective second.
             # (Under the gated model a tangent path whose only violations sit at an

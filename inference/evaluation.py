@@ -144,6 +144,8 @@ class Check(_Strict):
     op: Literal["<=", ">="]
     value: StrictFloat | StrictInt
     label: StrictStr = ""
+    # a target is aimed at (a miss is reported); a requirement must hold
+    target: bool = False
 
 
 class PointSpec(_Strict):
@@ -955,7 +957,7 @@ def summarise(rows: list[dict[str, Any]], suite: Suite) -> dict[str, Any]:
                                                     else value >= c.value))
             checks.append({"point": point.name, "policy": c.policy, "metric": c.metric,
                            "op": c.op, "target": c.value, "value": value, "passed": passed,
-                           "label": c.label})
+                           "label": c.label, "kind": "target" if c.target else "requirement"})
     return {"rows": out, "checks": checks}
 
 
@@ -996,10 +998,17 @@ _MD_COLUMNS = (
 
 def summary_markdown(summary_rows: list[dict[str, Any]], checks: list[dict[str, Any]],
                      suite: Suite) -> str:
-    """Return a Markdown table of the per-point means; values that miss a check are bold."""
+    """Return a Markdown table of the per-point means.
+
+    Values that miss a requirement check are bold; values that miss only a
+    target check are marked with a dagger.
+    """
     policies = set(suite.flown_policies())
     columns = [c for c in _MD_COLUMNS if c[1] in policies]
-    failed = {(c["point"], c["policy"], c["metric"]) for c in checks if not c["passed"]}
+    failed = {(c["point"], c["policy"], c["metric"]) for c in checks
+              if not c["passed"] and c.get("kind") != "target"}
+    missed_target = {(c["point"], c["policy"], c["metric"]) for c in checks
+                     if not c["passed"] and c.get("kind") == "target"}
     value = {(r["point"], r["policy"], r["metric"]): r["mean"] for r in summary_rows}
     head = ["point", "N", "J", *[c[0] for c in columns]]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -1011,15 +1020,18 @@ def summary_markdown(summary_rows: list[dict[str, Any]], checks: list[dict[str, 
             text = "—" if v is None or math.isnan(v) else format(v, fmt)
             if (point.name, policy, metric) in failed:
                 text = f"**{text}**"
+            elif (point.name, policy, metric) in missed_target:
+                text = f"{text} †"
             cells.append(text)
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
 def format_checks(checks: Sequence[dict[str, Any]]) -> str:
-    """One line per check: point, claim, measured value, PASS/MISS."""
+    """Return one line per check: point, claim, measured value, PASS/MISS."""
     lines = []
     for c in checks:
-        lines.append(f"{c['point']:>6}  {c['policy']:>9} {c['metric']} {c['op']} {c['target']:g}: "
-                     f"{c['value']:.4g}  {'PASS' if c['passed'] else 'MISS'}")
+        kind = " (target)" if c.get("kind") == "target" else ""
+        lines.append(f"{c['point']:>6}  {c['policy']:>9} {c['metric']} {c['op']} {c['target']:g}"
+                     f"{kind}: {c['value']:.4g}  {'PASS' if c['passed'] else 'MISS'}")
     return "\n".join(lines)

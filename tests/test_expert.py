@@ -468,3 +468,21 @@ def test_parameter_errors():
         ExpertPlanner(sc, margin_m=0.5, arc_tol_m=0.6)
     with pytest.raises(ValueError, match="scenario: expected a Scenario, got dict"):
         ExpertPlanner(sc.to_dict())
+
+
+def test_a_disk_at_the_border_is_passed_on_the_inside_of_the_area():
+    # The leg from the CBS (500, 0) to (200, 60) cuts a disk whose lower side
+    # lies outside the area; the tangent path around that side would be clipped
+    # by the env into the disk, so the expert must go round the inner side.
+    from gdbn.datasets.scenario import parse_scenario
+    from gdbn.inference.baselines import fly_expert
+
+    s = parse_scenario({
+        "schema": 1,
+        "targets": [{"position": [200.0, 60.0]}, {"position": [800.0, 400.0]}],
+        "jammers": [{"position": [420.0, 30.0], "power_w": 1.0, "radius_m": 50.0}],
+    })
+    demo = ExpertPlanner(s).demonstrate(1)
+    assert (demo.path_xy >= -1e-6).all() and (demo.path_xy <= 1000 + 1e-6).all()
+    record = fly_expert(s)
+    assert record.complete and record.total_interference_w == 0.0 and record.jammed_steps == 0
