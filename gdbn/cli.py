@@ -8,8 +8,10 @@ field or option; nothing half-written is left on disk.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated
 
@@ -99,6 +101,28 @@ def scenario_check(
     )
 
 
+@contextlib.contextmanager
+def _batch_job_errors(out: Path, scheduler: str | None) -> Iterator[None]:
+    """Map the failures every batch job shares (generate, evaluate) to messages and exit codes.
+
+    A missing Dask, an unreachable scheduler or an unwritable ``--out`` exit 2;
+    a task whose worker kept dying exits 1 (the input was fine).
+    """
+    from gdbn.executors import TaskFailed
+
+    try:
+        yield
+    except ImportError as exc:
+        fail(f"--scheduler: {exc}")
+    except ConnectionError as exc:
+        fail(f"--scheduler: cannot reach the Dask scheduler at {scheduler!r}: {exc}")
+    except TaskFailed as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(1) from None
+    except OSError as exc:
+        fail(f"--out: cannot write to {str(out)!r}: {exc.strerror or exc}")
+
+
 @app.command("generate")
 def generate(
     missions: Annotated[int, typer.Option(help="Number of missions K (>= 1).")],
@@ -133,32 +157,21 @@ def generate(
 
     from gdbn.datasets.generate import DatasetError, generate_dataset
     from gdbn.datasets.storage import DatasetWriteError, load_dataset
-    from gdbn.executors import TaskFailed
 
-    try:
-        path = generate_dataset(
-            out,
-            missions=missions,
-            regions=regions,
-            jammers=jammers,
-            seed=seed,
-            shard_size=shard_size,
-            workers=workers,
-            scheduler=scheduler,
-        )
-    except (DatasetError, ValueError) as exc:
-        fail(str(exc))
-    except ImportError as exc:
-        fail(f"--scheduler: {exc}")
-    except ConnectionError as exc:
-        fail(f"--scheduler: cannot reach the Dask scheduler at {scheduler!r}: {exc}")
-    except TaskFailed as exc:
-        typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(1) from None
-    except DatasetWriteError as exc:
-        fail(str(exc))
-    except OSError as exc:
-        fail(f"--out: cannot write to {str(out)!r}: {exc.strerror or exc}")
+    with _batch_job_errors(out, scheduler):
+        try:
+            path = generate_dataset(
+                out,
+                missions=missions,
+                regions=regions,
+                jammers=jammers,
+                seed=seed,
+                shard_size=shard_size,
+                workers=workers,
+                scheduler=scheduler,
+            )
+        except (DatasetError, ValueError, DatasetWriteError) as exc:
+            fail(str(exc))
     summary = load_dataset(path).summary()
     typer.echo(json.dumps(summary, indent=2))
 
@@ -352,23 +365,14 @@ def evaluate(
     if "bai" in loaded.policies and model is None:
         fail("--model: required, the suite flies 'bai' (a bundle written by `gdbn train`)")
 
-    from gdbn.executors import TaskFailed
     from gdbn.inference.evaluation import evaluate as run_evaluation
 
-    try:
-        report = run_evaluation(loaded, out, model_dir=model, workers=workers,
-                                scheduler=scheduler, progress=progress)
-    except EvaluationError as exc:
-        fail(str(exc))
-    except ImportError as exc:
-        fail(f"--scheduler: {exc}")
-    except ConnectionError as exc:
-        fail(f"--scheduler: cannot reach the Dask scheduler at {scheduler!r}: {exc}")
-    except TaskFailed as exc:
-        typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(1) from None
-    except OSError as exc:
-        fail(f"--out: cannot write to {str(out)!r}: {exc.strerror or exc}")
+    with _batch_job_errors(out, scheduler):
+        try:
+            report = run_evaluation(loaded, out, model_dir=model, workers=workers,
+                                    scheduler=scheduler, progress=progress)
+        except EvaluationError as exc:
+            fail(str(exc))
     typer.echo(
         f"{report.flights} flights ({report.flown} flown, {report.skipped} resumed from disk) "
         f"in {report.seconds:.1f} s -> {report.out_dir}"
