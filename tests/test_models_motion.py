@@ -225,11 +225,15 @@ def test_model_samples_match_the_fitted_tables(fitted):
     step = fitted.letter_velocities_[out["letters"], :2] * fitted.step_duration_s_
     resid = (out["x"][:, 1:] - out["x"][:, :-1] - step).reshape(-1, 2)
     Sigma = fitted.process_cov_
-    # 30000 residuals: the mean is within 5 standard errors, the covariance
-    # within 5% (its relative standard error is ~1%).
-    se = torch.sqrt(torch.diagonal(Sigma) / resid.shape[0])
+    # 30000 residuals: the mean and every covariance element within 5 standard
+    # errors (Gaussian: var(S_ij) = (S_ii S_jj + S_ij^2) / n). A relative
+    # tolerance cannot work for a near-zero off-diagonal element.
+    n_res = resid.shape[0]
+    se = torch.sqrt(torch.diagonal(Sigma) / n_res)
     assert (resid.mean(0).abs() < 5 * se).all()
-    torch.testing.assert_close(torch.cov(resid.T), Sigma, rtol=0.05, atol=1e-9)
+    d = torch.diagonal(Sigma)
+    se_cov = torch.sqrt((d[:, None] * d[None, :] + Sigma**2) / n_res)
+    assert ((torch.cov(resid.T) - Sigma).abs() < 5 * se_cov).all(), (torch.cov(resid.T), Sigma)
 
 
 @pytest.mark.statistical
