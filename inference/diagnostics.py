@@ -216,9 +216,6 @@ def write_pair_plot(run: RunRecord | str | os.PathLike[str], path: str | os.Path
                     ax.set_xlabel(b)
                 if c == 0:
                     ax.set_ylabel(a)
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp)
-    plt.close(fig)
-    os.replace(tmp, path)
-    return path
+    from gdbn.inference.plots import save_figure
+
+    return save_figure(fig, path)

@@ -11,7 +11,6 @@ style of Fig. 3. Every file is written atomically.
 from __future__ import annotations
 
 import math
-import os
 from pathlib import Path
 from typing import Any
 
@@ -29,13 +28,9 @@ XLABEL = {"regions": "regions N", "jammers": "jammers J"}
 
 
 def _save(fig: Any, path: Path) -> Path:
-    import matplotlib.pyplot as plt
+    from gdbn.inference.plots import save_figure
 
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, bbox_inches="tight")
-    plt.close(fig)
-    os.replace(tmp, path)
-    return path
+    return save_figure(fig, path, bbox_inches="tight")
 
 
 def _series(summary: list[dict], sweep: str, policy: str, metric: str):

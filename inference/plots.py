@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["plot_run"]
+__all__ = ["plot_run", "save_figure"]
 
 
 def plot_run(record: Any, scenario: Any, path: str | os.PathLike[str], title: str | None = None):
@@ -76,9 +76,22 @@ def plot_run(record: Any, scenario: Any, path: str | os.PathLike[str], title: st
         f"I = {record.total_interference_w:.2e} W, {record.jammed_steps} jammed steps"
     )
     ax.legend(loc="upper right", fontsize=7)
+    return save_figure(fig, path)
+
+
+def save_figure(fig: Any, path: str | os.PathLike[str], **savefig_kwargs: Any) -> Path:
+    """Save a matplotlib figure through a temporary file and a rename, then close it.
+
+    A crash or a full disk never leaves a half-written image at ``path``.
+    """
+    import matplotlib.pyplot as plt
+
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp)
-    plt.close(fig)
-    os.replace(tmp, path)
+    tmp = path.with_name(f".{path.name}.tmp{path.suffix}")
+    try:
+        fig.savefig(tmp, **savefig_kwargs)
+        os.replace(tmp, path)
+    finally:
+        plt.close(fig)
+        tmp.unlink(missing_ok=True)
     return path
