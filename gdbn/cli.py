@@ -101,6 +101,16 @@ def scenario_check(
     )
 
 
+def _check_job_options(workers: int | None, scheduler: str | None, out: Path) -> None:
+    """Check the options every batch job shares (generate, evaluate)."""
+    if workers is not None and workers < 1:
+        fail(f"--workers: expected an integer >= 1, got {workers}")
+    if workers is not None and scheduler is not None:
+        fail("--workers and --scheduler: give one or the other, not both")
+    if out.exists() and not out.is_dir():
+        fail(f"--out: {str(out)!r} exists and is not a directory")
+
+
 @contextlib.contextmanager
 def _batch_job_errors(out: Path, scheduler: str | None) -> Iterator[None]:
     """Map the failures every batch job shares (generate, evaluate) to messages and exit codes.
@@ -148,12 +158,7 @@ def generate(
     _check_seed(seed)
     if shard_size < 1:
         fail(f"--shard-size: expected an integer >= 1, got {shard_size}")
-    if workers is not None and workers < 1:
-        fail(f"--workers: expected an integer >= 1, got {workers}")
-    if workers is not None and scheduler is not None:
-        fail("--workers and --scheduler: give one or the other, not both")
-    if out.exists() and not out.is_dir():
-        fail(f"--out: {str(out)!r} exists and is not a directory")
+    _check_job_options(workers, scheduler, out)
 
     from gdbn.datasets.generate import DatasetError, generate_dataset
     from gdbn.datasets.storage import DatasetWriteError, load_dataset
@@ -346,12 +351,7 @@ def evaluate(
     ] = None,
 ) -> None:
     """Fly an evaluation suite (expert, bai, Q-learning) and write results, summary, figures."""
-    if workers is not None and workers < 1:
-        fail(f"--workers: expected an integer >= 1, got {workers}")
-    if workers is not None and scheduler is not None:
-        fail("--workers and --scheduler: give one or the other, not both")
-    if out.exists() and not out.is_dir():
-        fail(f"--out: {str(out)!r} exists and is not a directory")
+    _check_job_options(workers, scheduler, out)
     if model is not None and not model.is_dir():
         fail(f"--model: expected a model bundle directory, got {str(model)!r}")
 

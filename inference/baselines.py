@@ -36,9 +36,9 @@ def fly_path(env: Any, path_xy: np.ndarray) -> None:
         the current position.
     """
     base = env.unwrapped
-    # The env clips the UAV to the area; an evasive path that grazes the edge
-    # (a disk near the border) is flown along its clipped image, or the UAV
-    # would push against the edge until the episode is truncated.
+    # The env clips the UAV to the area. The expert keeps its paths inside it,
+    # but a vertex may graze an edge by rounding (up to 1e-6 m); chasing such a
+    # point would push against the edge until the episode is truncated.
     upper = np.asarray(base.scenario.area_m, dtype=float)
     for point in np.clip(np.asarray(path_xy, dtype=float)[1:], 0.0, upper):
         while np.hypot(*(base.position - point)) > 1e-9:
