@@ -20,7 +20,7 @@ import numpy as np
 from gdbn.datasets.scenario import Scenario, parse_scenario
 from gdbn.datasets.tour import distance_matrix, solve_tour
 
-__all__ = ["DEFAULT_POWERS_W", "DEFAULT_RADII_M", "random_scenario"]
+__all__ = ["DEFAULT_POWERS_W", "DEFAULT_RADII_M", "random_scenario", "sample_jammers"]
 
 DEFAULT_POWERS_W = (0.2, 0.5, 1.0)
 DEFAULT_RADII_M = (50.0,)
@@ -101,8 +101,36 @@ def random_scenario(
         )
     pts = np.array([start] + regions)
     tour = solve_tour(distance_matrix(pts))
-    legs = [(pts[tour[k]], pts[tour[(k + 1) % len(tour)]]) for k in range(len(tour))]
 
+    jammers = _place_jammers(pts, tour, n_jammers, rng, (width, height), jitter_m,
+                             power_choices_w, radius_choices_m)
+
+    data = {
+        "schema": 1,
+        "name": name or f"random-n{n_regions}-j{n_jammers}-s{seed}",
+        "seed": seed,
+        "area_m": [width, height],
+        "uav": {"altitude_m": float(altitude_m)},
+        "base_station": {"position": [float(start[0]), float(start[1])], "power_w": 1.0},
+        "targets": [{"position": [float(p[0]), float(p[1])]} for p in regions],
+        "jammers": jammers,
+    }
+    return parse_scenario(data, source="random_scenario")
+
+
+def _place_jammers(
+    pts: np.ndarray,
+    tour: np.ndarray,
+    n_jammers: int,
+    rng: np.random.Generator,
+    area_m: tuple[float, float],
+    jitter_m: float,
+    power_choices_w: Sequence[float],
+    radius_choices_m: Sequence[float],
+) -> list[dict]:
+    """Drop jammers on the legs of ``tour`` over ``pts`` (start first): the generator's prior."""
+    width, height = area_m
+    legs = [(pts[tour[k]], pts[tour[(k + 1) % len(tour)]]) for k in range(len(tour))]
     jammers: list[dict] = []
     leg_order = rng.permutation(len(legs))
     for j in range(n_jammers):
@@ -132,15 +160,46 @@ def random_scenario(
         jammers.append(
             {"position": [float(placed[0]), float(placed[1])], "power_w": power, "radius_m": radius}
         )
+    return jammers
 
-    data = {
-        "schema": 1,
-        "name": name or f"random-n{n_regions}-j{n_jammers}-s{seed}",
-        "seed": seed,
-        "area_m": [width, height],
-        "uav": {"altitude_m": float(altitude_m)},
-        "base_station": {"position": [float(start[0]), float(start[1])], "power_w": 1.0},
-        "targets": [{"position": [float(p[0]), float(p[1])]} for p in regions],
-        "jammers": jammers,
-    }
-    return parse_scenario(data, source="random_scenario")
+
+def sample_jammers(
+    scenario: Scenario,
+    n_jammers: int,
+    rng: np.random.Generator,
+    *,
+    jitter_m: float = 30.0,
+    power_choices_w: Sequence[float] = DEFAULT_POWERS_W,
+    radius_choices_m: Sequence[float] = DEFAULT_RADII_M,
+) -> Scenario:
+    """Return ``scenario`` with its jammers replaced by a draw from the generator's prior.
+
+    The jammers are placed as :func:`random_scenario` places them: on the legs
+    of the mission's jammer-free tour (start, then the targets, by
+    :func:`~gdbn.datasets.tour.solve_tour`), displaced by up to ``jitter_m``,
+    with types drawn from ``power_choices_w`` x ``radius_choices_m``. Only the
+    mission geometry is read, never the scenario's own jammers, so a policy
+    that does not know the jammers can use this as a simulator of the worlds
+    it might be in (the Q-learning baseline trains on such draws).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    n_jammers : int
+        Number of jammers to draw (0 to 50); fewer when the layout is crowded.
+    rng : numpy.random.Generator
+
+    Returns
+    -------
+    Scenario
+        A validated copy with the new jammers (name and seed unchanged).
+    """
+    n_jammers = _check_int("n_jammers", n_jammers, 0, 50)
+    pts = np.array([scenario.start] + [t.position for t in scenario.targets], dtype=float)
+    tour = solve_tour(distance_matrix(pts))
+    area = (float(scenario.area_m[0]), float(scenario.area_m[1]))
+    jammers = _place_jammers(pts, tour, n_jammers, rng, area, jitter_m, power_choices_w,
+                             radius_choices_m)
+    data = scenario.to_dict()
+    data["jammers"] = jammers
+    return parse_scenario(data, source="sample_jammers")

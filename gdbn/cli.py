@@ -234,7 +234,7 @@ def train(
     )
 
 
-POLICIES = ("bai", "expert", "unaware", "qlearning")
+POLICIES = ("bai", "expert", "unaware", "qlearning", "qlearning_insitu")
 
 
 @app.command("fly")
@@ -278,10 +278,12 @@ def fly(
         except RecursionError:
             fail(f"--model: manifest.json in {str(model)!r} is nested too deep")
         record = ActiveInferenceAgent(world, seed=seed).fly(sc)
-    elif policy == "qlearning":
+    elif policy in ("qlearning", "qlearning_insitu"):
         from gdbn.inference.qlearning import fly_qlearning
 
-        record = fly_qlearning(sc, random_state=seed)
+        # trained on the jammer prior, or by rehearsing the mission among its jammers
+        training = "in_situ" if policy == "qlearning_insitu" else "prior"
+        record = fly_qlearning(sc, random_state=seed, training=training)
     else:
         from gdbn.inference.baselines import fly_expert, fly_unaware
 

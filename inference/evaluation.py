@@ -25,16 +25,22 @@ every policy on every scenario of every point through the executor layer
   number of estimated jammers against J, Fig. 6) and one Fig. 3-style episode.
 
 Policies: ``expert`` (knows the jammers), ``bai`` (the active-inference agent,
-needs ``--model``), ``qlearning`` (tabular Q-learning trained on each mission)
-and ``unaware`` (the jammer-unaware H0 tour, always flown: it is the
-reference of the interference reduction).
+needs ``--model``), ``qlearning`` (tabular Q-learning trained per mission on
+simulated copies of it with jammers drawn from the generator's prior, then
+flown once in the real world), ``qlearning_insitu`` (the same learner trained
+by flying the real mission, real jammers included) and ``unaware`` (the
+jammer-unaware H0 tour, always flown: it is the reference of the
+interference reduction).
 
-Q-learning's cost of learning: it learns a mission by flying it ``episodes``
-times, and since the jammers are unknown there is no simulator to learn in, so
-its training episodes are real flights through the jammers. Its rows carry
-both the interference of the final greedy flight (``total_interference_w``)
-and the mean over all its flights of that mission, training included
-(``learning_interference_w``); the summary compares the agent with both.
+The two Q-learning policies answer two questions. ``qlearning`` has the
+agent's information: neither has met the mission's jammers before its one
+evaluated flight. ``qlearning_insitu`` rehearses the mission ``episodes``
+times among its real jammers, so its final greedy flight knows where they
+are; since the jammers are unknown there is no simulator of them, and its
+training episodes are real flights through them. Its rows carry both the
+interference of the final greedy flight (``total_interference_w``) and the
+mean over all its flights of the mission, training included
+(``learning_interference_w``); the summary compares the agent with all three.
 
 Seeds: point ``k`` (file order) uses scenario seeds ``seed_base + 1000 k + i``
 unless it lists its own. The training missions' seeds are recomputed from the
@@ -86,7 +92,9 @@ log = logging.getLogger(__name__)
 
 SUITE_SCHEMA = 1
 EVALUATION_KIND = "gdbn-evaluation"
-POLICIES = ("expert", "bai", "qlearning", "unaware")
+POLICIES = ("expert", "bai", "qlearning", "qlearning_insitu", "unaware")
+# Q-learning policies and the training they force (None: the suite's [qlearning] decides).
+Q_POLICIES = {"qlearning": None, "qlearning_insitu": "in_situ"}
 REFERENCE_POLICY = "unaware"
 SUITE_DIR = Path(__file__).with_name("suites")
 BUILTIN_SUITES = tuple(sorted(p.stem for p in SUITE_DIR.glob("*.toml")))
@@ -94,9 +102,10 @@ MAX_SUITE_BYTES = 1 << 20
 SEED_STRIDE = 1000
 N_BOOTSTRAP = 2000
 # Relative cost of one flight, to start the slow ones first (better packing).
-_COST = {"bai": 10.0, "qlearning": 8.0, "expert": 0.3, "unaware": 0.1}
+_COST = {"bai": 10.0, "qlearning": 9.0, "qlearning_insitu": 8.0, "expert": 0.3, "unaware": 0.1}
 
 Name = Annotated[StrictStr, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
+PolicyName = Literal["expert", "bai", "qlearning", "qlearning_insitu", "unaware"]
 
 
 class EvaluationError(ValueError):
@@ -139,7 +148,7 @@ class EpisodeSpec(_Strict):
 class Check(_Strict):
     """A claim checked at every point: ``metric(policy) op value``."""
 
-    policy: Literal["expert", "bai", "qlearning", "unaware"]
+    policy: PolicyName
     metric: Name
     op: Literal["<=", ">="]
     value: StrictFloat | StrictInt
@@ -179,8 +188,7 @@ class Suite(_Strict):
     schema_: StrictInt = Field(SUITE_SCHEMA, alias="schema")
     name: Name
     description: StrictStr = ""
-    policies: Annotated[list[Literal["expert", "bai", "qlearning", "unaware"]],
-                        Field(min_length=1)]
+    policies: Annotated[list[PolicyName], Field(min_length=1)]
     seeds_per_point: Annotated[StrictInt, Field(ge=1, le=SEED_STRIDE)] = 20
     seed_base: Annotated[StrictInt, Field(ge=0, le=2**62)] = 1_000_000
     agent: AgentOptions = AgentOptions()
@@ -232,6 +240,13 @@ class Suite(_Strict):
                     f"qlearning: unknown hyper-parameter(s) {unknown}; expected some of "
                     f"{sorted(DEFAULT_HYPERPARAMS)}"
                 )
+            else:
+                from gdbn.inference.qlearning import QLearningAgent
+
+                try:  # the values too, before any flight starts
+                    QLearningAgent(**{**DEFAULT_HYPERPARAMS, **self.qlearning})._validate_params()
+                except (TypeError, ValueError) as exc:
+                    problems.append(f"qlearning: {exc}")
         for i, c in enumerate(self.checks):
             if c.policy not in self.policies and c.policy != REFERENCE_POLICY:
                 problems.append(f"checks[{i}].policy: {c.policy!r} is not in policies")
@@ -419,11 +434,13 @@ def _fly_task(task: dict[str, Any]) -> dict[str, Any]:
             record = ActiveInferenceAgent(
                 _world(task["model_dir"]), n_particles=opts["n_particles"], seed=opts["seed"]
             ).fly(scenario)
-        elif policy == "qlearning":
+        elif policy in Q_POLICIES:
             from gdbn.inference.qlearning import fly_qlearning
 
-            record = fly_qlearning(scenario, random_state=int(scenario.seed),
-                                   **task["qlearning"])
+            params = dict(task["qlearning"])
+            if Q_POLICIES[policy] is not None:
+                params["training"] = Q_POLICIES[policy]
+            record = fly_qlearning(scenario, random_state=int(scenario.seed), **params)
         else:
             from gdbn.inference.baselines import fly_expert, fly_unaware
 
@@ -458,9 +475,10 @@ def _row(task: dict[str, Any], scenario: Any, record: Any) -> dict[str, Any]:
     true_xy = np.asarray(true_xy, dtype=float).reshape(-1, 2)
     q = (record.extra or {}).get("qlearning", {})
     training = [float(v) for v in q.get("training_interference_w", [])]
+    # Only in-situ training flies through the real jammers: its cost of learning.
     learning = (
         (sum(training) + record.total_interference_w) / (len(training) + 1)
-        if task["policy"] == "qlearning" else math.nan
+        if q.get("training") == "in_situ" else math.nan
     )
     if task["policy"] == "bai" and enc_err.size:
         loc_rmse = float(np.sqrt(np.mean(enc_err**2))) if np.isfinite(enc_err).all() else math.inf
@@ -538,7 +556,8 @@ _POINT_METRICS: dict[str, str] = {
     "time_ratio_vs_expert": "mean",
     "interference_reduction_pooled": "pooled",
     "interference_ratio_vs_qlearning": "pooled",
-    "interference_ratio_vs_qlearning_learning": "pooled",
+    "interference_ratio_vs_qlearning_insitu": "pooled",
+    "interference_ratio_vs_qlearning_insitu_learning": "pooled",
     "loc_rmse_m": "pooled",
     "loc_rmse_posterior_mean_m": "pooled",
 }
@@ -926,14 +945,17 @@ def summarise(rows: list[dict[str, Any]], suite: Suite) -> dict[str, Any]:
                 metrics["interference_reduction_pooled"] = (
                     1 - s[0], 1 - s[2] if math.isfinite(s[2]) else math.nan,
                     1 - s[1] if math.isfinite(s[1]) else math.nan)
-            if p != "qlearning" and "qlearning" in per_policy:
-                qr = per_policy["qlearning"]
+            for j, q in enumerate(Q_POLICIES):
+                if p in Q_POLICIES or q not in per_policy:
+                    continue
+                qr = per_policy[q]
                 i_q = np.array([r["total_interference_w"] for r in qr])
+                metrics[f"interference_ratio_vs_{q}"] = _bootstrap(
+                    _ratio_of_sums(i_p, i_q), len(prs), seed + 7 + 10 * j)
                 i_ql = np.array([r["learning_interference_w"] for r in qr])
-                metrics["interference_ratio_vs_qlearning"] = _bootstrap(
-                    _ratio_of_sums(i_p, i_q), len(prs), seed + 7)
-                metrics["interference_ratio_vs_qlearning_learning"] = _bootstrap(
-                    _ratio_of_sums(i_p, i_ql), len(prs), seed + 11)
+                if np.isfinite(i_ql).all():
+                    metrics[f"interference_ratio_vs_{q}_learning"] = _bootstrap(
+                        _ratio_of_sums(i_p, i_ql), len(prs), seed + 11 + 10 * j)
             if p == "bai":
                 for metric, column, offset in (("loc_rmse_m", "jammer_error_m", 13),
                                                ("loc_rmse_posterior_mean_m",
@@ -982,17 +1004,21 @@ def _write_summary_csv(path: Path, rows: list[dict[str, Any]]) -> None:
 _MD_COLUMNS = (
     ("I expert (W)", "expert", "total_interference_w", ".1e"),
     ("I bai (W)", "bai", "total_interference_w", ".2e"),
-    ("I Q final (W)", "qlearning", "total_interference_w", ".2e"),
-    ("I Q learning (W)", "qlearning", "learning_interference_w", ".2e"),
+    ("I Q (W)", "qlearning", "total_interference_w", ".2e"),
+    ("I Q in situ, final (W)", "qlearning_insitu", "total_interference_w", ".2e"),
+    ("I Q in situ, learning (W)", "qlearning_insitu", "learning_interference_w", ".2e"),
     ("I unaware (W)", "unaware", "total_interference_w", ".2e"),
     ("reduction bai", "bai", "interference_reduction_pooled", ".3f"),
-    ("bai / Q final", "bai", "interference_ratio_vs_qlearning", ".3f"),
-    ("bai / Q learning", "bai", "interference_ratio_vs_qlearning_learning", ".3f"),
+    ("bai / Q", "bai", "interference_ratio_vs_qlearning", ".3f"),
+    ("bai / Q in situ, final", "bai", "interference_ratio_vs_qlearning_insitu", ".3f"),
+    ("bai / Q in situ, learning", "bai", "interference_ratio_vs_qlearning_insitu_learning",
+     ".3f"),
     ("T bai / expert", "bai", "time_ratio_vs_expert", ".3f"),
     ("T Q / expert", "qlearning", "time_ratio_vs_expert", ".3f"),
     ("RMSE theta* (m)", "bai", "loc_rmse_m", ".1f"),
     ("RMSE mean (m)", "bai", "loc_rmse_posterior_mean_m", ".1f"),
     ("Q complete", "qlearning", "complete", ".2f"),
+    ("Q in situ complete", "qlearning_insitu", "complete", ".2f"),
 )
 
 

@@ -21,7 +21,9 @@ __all__ = ["draw_all"]
 STYLE = {
     "expert": dict(color="tab:green", marker="o", label="expert (knows the jammers)"),
     "bai": dict(color="tab:blue", marker="s", label="active inference (bai)"),
-    "qlearning": dict(color="tab:orange", marker="^", label="Q-learning (final flight)"),
+    "qlearning": dict(color="tab:orange", marker="^", label="Q-learning (trained on the prior)"),
+    "qlearning_insitu": dict(color="tab:red", marker="v",
+                             label="Q-learning in situ (final flight)"),
     "unaware": dict(color="0.5", marker="x", ls="--", label="jammer-unaware H0 tour"),
 }
 XLABEL = {"regions": "regions N", "jammers": "jammers J"}
@@ -80,9 +82,9 @@ def _interference_time(figdir: Path, summary: list[dict], sweep: str, policies: 
     ax = axes[0]
     for p in policies:
         _band(ax, summary, sweep, p, "total_interference_w")
-    if "qlearning" in policies:
-        _band(ax, summary, sweep, "qlearning", "learning_interference_w",
-              label="Q-learning (mean over its learning flights)")
+    if "qlearning_insitu" in policies:
+        _band(ax, summary, sweep, "qlearning_insitu", "learning_interference_w",
+              label="Q-learning in situ (mean over its learning flights)")
         ax.lines[-1].set_linestyle(":")
     ax.set_yscale("symlog", linthresh=1e-6)
     ax.set_ylim(bottom=0)

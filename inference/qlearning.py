@@ -1,4 +1,4 @@
-"""Tabular Q-learning baseline: a reactive agent that learns one mission by flying it.
+"""Tabular Q-learning baseline: a reactive agent trained per mission.
 
 This module owns the paper's Q-learning baseline (Section IV, Figs. 5-6): an
 agent that knows the mission (target positions, the start, the objective's
@@ -9,6 +9,22 @@ that it flies episode after episode. Everything it sees passes through
 reward); it never reads the info dict, ``scenario.jammers``, the channel or the
 jammed history (a test trains it through a wrapper that hides all of these and
 gets the same Q-table).
+
+Where it trains (``training``):
+
+- ``"prior"`` (default): every training episode flies a simulated copy of the
+  mission whose jammers are freshly drawn from the scenario generator's prior
+  (:func:`~gdbn.datasets.generator.sample_jammers`: on the legs of the
+  jammer-free tour, as in the world model's training data). The final flight
+  meets the mission's real jammers for the first time. This is the
+  active-inference agent's information: both learned offline from worlds
+  like this one and fly the mission once. It is also the paper's point about
+  model-free RL: a tabular policy does not carry over to jammers it has not
+  met.
+- ``"in_situ"``: every training episode is a flight of the real mission among
+  its real jammers, so after ``episodes`` rehearsals the final greedy flight
+  knows where they are. Since the jammers are unknown there is no simulator of
+  them: the training flights' interference is real and is reported with it.
 
 Design (every choice is a constructor argument; defaults in
 :data:`DEFAULT_HYPERPARAMS`):
@@ -174,6 +190,8 @@ DEFAULT_HYPERPARAMS: dict[str, Any] = {
     "capture_m": None,
     "max_steps_factor": 3.0,
     "replay_sweeps": 1,
+    "training": "prior",
+    "prior_jammers": 3,
 }
 
 # Weight of the Euclidean distance added to the compass-heading metric: that
@@ -280,6 +298,18 @@ class QLearningAgent:
     replay_sweeps : int
         Backward sweeps of experience replay over each training episode's
         transitions after it ends (0: plain online Q-learning).
+    training : {"in_situ", "prior"}
+        Where the training episodes are flown. ``"in_situ"``: in the
+        mission's own world, its (unknown) jammers included: every episode
+        is a real flight through them. ``"prior"``: in simulated copies of
+        the mission whose jammers are redrawn every episode from the
+        scenario generator's prior
+        (:func:`~gdbn.datasets.generator.sample_jammers`), never the real
+        ones; the final flight then meets the real jammers for the first
+        time, as the active-inference agent does.
+    prior_jammers : int
+        Jammers per simulated episode with ``training="prior"`` (3, as in the
+        world model's training data).
     random_state : int or None
         Seeds exploration and the training episodes' SINR noise.
 
@@ -295,9 +325,9 @@ class QLearningAgent:
         Env steps of every training episode.
     episode_interference_ : ndarray of shape (episodes,)
         Total interference (W, objective (5)'s second term) suffered in every
-        training episode. The jammers are unknown, so every training episode
-        is a real flight through them; the evaluation suite reports this as
-        the cost of learning.
+        training episode: in the real world with ``training="in_situ"`` (the
+        evaluation suite reports it as the cost of learning), in the
+        simulated worlds with ``training="prior"``.
     training_time_s_ : float
         Wall-clock time of :meth:`fit`.
     tour_order_ : ndarray of shape (N,), int
@@ -326,6 +356,8 @@ class QLearningAgent:
         capture_m: float | None = None,
         max_steps_factor: float = 3.0,
         replay_sweeps: int = 0,
+        training: str = "prior",
+        prior_jammers: int = 3,
         random_state: int | None = None,
     ):
         self.n_headings = n_headings
@@ -341,6 +373,8 @@ class QLearningAgent:
         self.capture_m = capture_m
         self.max_steps_factor = max_steps_factor
         self.replay_sweeps = replay_sweeps
+        self.training = training
+        self.prior_jammers = prior_jammers
         self.random_state = random_state
 
     # ------------------------------------------------------------ parameters
@@ -361,12 +395,20 @@ class QLearningAgent:
             "capture_m": None if self.capture_m is None else float(self.capture_m),
             "max_steps_factor": float(self.max_steps_factor),
             "replay_sweeps": int(self.replay_sweeps),
+            "training": str(self.training),
+            "prior_jammers": int(self.prior_jammers),
             "random_state": None if self.random_state is None else int(self.random_state),
         }
 
     def _validate_params(self) -> None:
         check_scalar(self.n_headings, "n_headings", numbers.Integral, low=3)
         check_scalar(self.cell_m, "cell_m", numbers.Real, low=0.0, include_low=False)
+        if isinstance(self.sinr_edges_db, (str, bytes)) or not isinstance(
+            self.sinr_edges_db, Iterable
+        ):
+            raise TypeError(
+                f"sinr_edges_db must be a sequence of dB offsets; got {self.sinr_edges_db!r}"
+            )
         edges = list(self.sinr_edges_db)
         for v in edges:
             check_scalar(v, "sinr_edges_db", numbers.Real)
@@ -376,6 +418,8 @@ class QLearningAgent:
         check_scalar(self.episodes, "episodes", numbers.Integral, low=0)
         check_scalar(self.alpha, "alpha", numbers.Real, low=0.0, high=1.0, include_low=False)
         check_scalar(self.gamma, "gamma", numbers.Real, low=0.0, high=1.0, include_low=False)
+        if isinstance(self.epsilon, (str, bytes)) or not isinstance(self.epsilon, Iterable):
+            raise TypeError(f"epsilon must be a pair (eps_start, eps_end); got {self.epsilon!r}")
         eps = tuple(self.epsilon)
         if len(eps) != 2:
             raise ValueError(f"epsilon must be a pair (eps_start, eps_end); got {self.epsilon!r}")
@@ -393,6 +437,8 @@ class QLearningAgent:
             self.max_steps_factor, "max_steps_factor", numbers.Real, low=1.0, include_low=True
         )
         check_scalar(self.replay_sweeps, "replay_sweeps", numbers.Integral, low=0)
+        check_option(self.training, "training", ("prior", "in_situ"))
+        check_scalar(self.prior_jammers, "prior_jammers", numbers.Integral, low=0, high=50)
         if self.random_state is not None:
             check_scalar(self.random_state, "random_state", numbers.Integral, low=0)
 
@@ -671,29 +717,40 @@ class QLearningAgent:
         self._setup(mission)
         q = np.zeros((self._nx * self._ny * self._n_goals * self._n_levels, len(self._headings)))
         seq = np.random.SeedSequence(self.random_state)
-        rng = np.random.default_rng(seq.spawn(1)[0])
+        explore_seq, world_seq = seq.spawn(2)
+        rng = np.random.default_rng(explore_seq)
         env_seed = int(seq.generate_state(1, dtype=np.uint64)[0] >> np.uint64(1))
         n = int(self.episodes)
         objective = np.zeros(n)
         complete = np.zeros(n, dtype=bool)
         steps = np.zeros(n, dtype=np.int64)
         interference = np.zeros(n)
-        base = env.unwrapped
+        in_situ = self.training == "in_situ"
+        if not in_situ:
+            from gdbn.datasets.generator import sample_jammers
+
+            # Only the mission geometry is read; its jammers are replaced.
+            known = env.get_wrapper_attr("scenario")
+            worlds = world_seq.spawn(n)
         for e in range(n):
-            # The first reset seeds the training noise; later resets continue its stream.
+            if in_situ:
+                # The first reset seeds the training noise; later resets continue its stream.
+                world, reset_seed = env, (env_seed if e == 0 else None)
+            else:
+                world_rng = np.random.default_rng(worlds[e])
+                world = UavJammingEnv(sample_jammers(known, int(self.prior_jammers), world_rng))
+                reset_seed = int(world_rng.integers(2**63 - 1))
             objective[e], complete[e], steps[e] = self._episode(
-                env,
+                world,
                 mission,
                 q,
                 rng,
                 self._epsilon_at(e),
                 True,
-                env_seed if e == 0 else None,
+                reset_seed,
                 replay=int(self.replay_sweeps) > 0,
             )
-            # Training flights happen in the mission's world, jammers included
-            # (they are unknown, so there is no simulator to learn in instead).
-            interference[e] = base.run_metrics()["total_interference_w"]
+            interference[e] = world.unwrapped.run_metrics()["total_interference_w"]
         self._mission_targets = mission.targets_xy.copy()
         self._mission_start = mission.start_xy.copy()
         self.q_table_ = q.reshape(self._nx, self._ny, self._n_goals, self._n_levels, -1)
@@ -754,6 +811,7 @@ class QLearningAgent:
                 "training_time_s": float(self.training_time_s_),
                 "flight_time_s": float(flight_s),
                 "training_env_steps": int(self.episode_steps_.sum()),
+                "training": str(self.training),
                 "training_interference_w": [float(v) for v in self.episode_interference_],
                 "training_complete_rate": float(np.mean(self.episode_complete_))
                 if len(self.episode_complete_)

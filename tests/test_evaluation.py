@@ -215,10 +215,32 @@ def test_scenario_file_points_fly_the_files(tmp_path):
     assert (tmp_path / "out" / "figures" / "custom_interference_time.png").exists()
 
 
+def test_both_q_learning_policies_fly_with_their_training(tmp_path):
+    # qlearning trains on the prior (no cost of learning in the real world),
+    # qlearning_insitu among the real jammers (its learning flights count).
+    suite = tmp_path / "q.toml"
+    suite.write_text('schema = 1\nname = "q"\npolicies = ["qlearning", "qlearning_insitu"]\n'
+                     'seeds_per_point = 2\nseed_base = 3_000_000\n'
+                     '[qlearning]\nepisodes = 3\n'
+                     '[[points]]\nname = "J2"\nregions = 4\njammers = 2\n')
+    evaluate(suite, tmp_path / "out", workers=1, figures=False)
+    rows = pq.read_table(tmp_path / "out" / "results.parquet").to_pylist()
+    by = {p: [r for r in rows if r["policy"] == p] for p in ("qlearning", "qlearning_insitu")}
+    assert all(math.isnan(r["learning_interference_w"]) for r in by["qlearning"])
+    assert all(r["training_episodes"] == 3 for r in rows if r["policy"] != "unaware")
+    assert all(r["learning_interference_w"] >= 0 for r in by["qlearning_insitu"])
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    metrics = {r["metric"] for r in summary["points"] if r["policy"] == "unaware"}
+    assert {"interference_ratio_vs_qlearning", "interference_ratio_vs_qlearning_insitu",
+            "interference_ratio_vs_qlearning_insitu_learning"} <= metrics
+    assert "interference_ratio_vs_qlearning_learning" not in metrics
+
+
 def test_the_builtin_suites_load_and_the_paper_suite_has_the_issue_grid():
     assert {"paper", "smoke"} <= set(BUILTIN_SUITES)
     paper = load_suite("paper")
-    assert paper.seeds_per_point >= 20 and set(paper.policies) == {"expert", "bai", "qlearning"}
+    assert paper.seeds_per_point >= 20
+    assert set(paper.policies) == {"expert", "bai", "qlearning", "qlearning_insitu"}
     grid = {(p.sweep, p.regions, p.jammers) for p in paper.points}
     assert {("regions", n, 3) for n in (5, 10, 15, 20, 25, 30)} <= grid
     assert {("jammers", 10, j) for j in range(1, 9)} <= grid
@@ -240,6 +262,8 @@ def test_the_builtin_suites_load_and_the_paper_suite_has_the_issue_grid():
          "checks[0].metric"),
         (lambda s: s.replace("n_particles = 200", "n_particles = -1"), "agent.n_particles"),
         (lambda s: s + "\n[qlearning]\nepisodez = 3\n", "episodez"),
+        (lambda s: s + "\n[qlearning]\nepisodes = -3\n", "episodes must be in"),
+        (lambda s: s + '\n[qlearning]\ntraining = "dream"\n', "training must be one of"),
         (lambda s: s.replace("schema = 1", "schema = 2"), "schema"),
         (lambda s: s.replace("[[points]]", "[[points]", 1), "invalid TOML"),
     ],

@@ -37,25 +37,38 @@ def assert_complete_tour(rec, scenario):
 # ----------------------------------------------------------------- done-when
 
 
+@pytest.mark.parametrize("training", ["prior", "in_situ"])
 @pytest.mark.parametrize(("n_regions", "seed"), [(3, 0), (5, 1), (5, 2), (10, 3), (10, 4)])
-def test_jammer_free_missions_visit_all_targets_and_return(n_regions, seed):
+def test_jammer_free_missions_visit_all_targets_and_return(n_regions, seed, training):
     # The done-when: on jammer-free scenarios with N <= 10 the trained
-    # agent (default hyper-parameters, the ones the evaluation uses) visits
-    # every target and comes home.
+    # agent (default hyper-parameters, the ones the evaluation uses, with
+    # either training) visits every target and comes home.
     scenario = random_scenario(n_regions, 0, seed=seed)
-    a = agent(random_state=seed).fit(scenario)
+    a = agent(random_state=seed, training=training).fit(scenario)
     rec = a.fly(scenario)
     assert_complete_tour(rec, scenario)
     assert rec.total_interference_w == 0.0 and rec.jammed_steps == 0
-    # It flies the nearest-neighbour tour: compass headings cost at most
-    # 1 / cos(22.5 deg) over its straight legs, and never less than them.
-    assert a.free_tour_m_ - 1e-6 <= rec.path_length_m <= a.free_tour_m_ / math.cos(math.pi / 8)
-    assert a.episode_complete_.all()
+    assert rec.extra["qlearning"]["training"] == training
+    assert a.free_tour_m_ - 1e-6 <= rec.path_length_m
+    if training == "in_situ":
+        # Its training world is jammer-free too, so it flies the nearest-
+        # neighbour tour: compass headings cost at most 1 / cos(22.5 deg)
+        # over its straight legs. (Trained on the prior it also steers clear
+        # of where jammers usually are, which lengthens the tour.)
+        assert rec.path_length_m <= a.free_tour_m_ / math.cos(math.pi / 8)
+        assert a.episode_complete_.all()
+        assert not a.episode_interference_.any()
+    else:
+        # its training worlds had jammers: it met them there, never here
+        assert a.episode_interference_.sum() > 0
 
 
 def test_frozen_greedy_policy_also_completes_jammer_free():
+    # Trained where it flies. (A table trained on the prior's jammers and
+    # then frozen can cycle where its training worlds were jammed; that is
+    # why fly() keeps learning by default.)
     scenario = random_scenario(10, 0, seed=5)
-    a = agent(random_state=5).fit(scenario)
+    a = agent(random_state=5, training="in_situ").fit(scenario)
     assert_complete_tour(a.fly(scenario, learn=False), scenario)
 
 
@@ -106,16 +119,37 @@ class _PoisonInfo(dict):
     get = __getitem__
 
 
-def test_agent_learns_only_from_observations_and_rewards():
+@pytest.mark.parametrize("training", ["in_situ", "prior"])
+def test_agent_learns_only_from_observations_and_rewards(training):
     # Trained through a wrapper that hides the jammers from everything but the
     # dynamics (rewards and SINR), the agent learns exactly the same table.
     scenario = random_scenario(4, 2, seed=11)
     assert scenario.jammers
-    plain = agent(random_state=3, episodes=4).fit(scenario)
-    blind = agent(random_state=3, episodes=4).fit(JammerBlind(UavJammingEnv(scenario)))
+    plain = agent(random_state=3, episodes=4, training=training).fit(scenario)
+    blind = agent(random_state=3, episodes=4, training=training).fit(
+        JammerBlind(UavJammingEnv(scenario))
+    )
     np.testing.assert_array_equal(plain.q_table_, blind.q_table_)
     np.testing.assert_array_equal(plain.episode_objective_, blind.episode_objective_)
     assert np.any(plain.q_table_ != 0.0)  # it did learn something from the jammers
+
+
+def test_prior_training_never_meets_the_mission_jammers():
+    # Trained on the prior, the table does not depend on the mission's own
+    # jammers at all: the same mission without them gives the same table,
+    # while the simulated jammers were met (interference in training).
+    scenario = random_scenario(5, 3, seed=12)
+    assert scenario.jammers
+    free = scenario.model_copy(update={"jammers": []})
+    a = agent(random_state=4, episodes=5, training="prior").fit(scenario)
+    b = agent(random_state=4, episodes=5, training="prior").fit(free)
+    np.testing.assert_array_equal(a.q_table_, b.q_table_)
+    np.testing.assert_array_equal(a.episode_interference_, b.episode_interference_)
+    assert a.episode_interference_.sum() > 0
+    # in situ, the mission's jammers are what it learns from
+    c = agent(random_state=4, episodes=5, training="in_situ").fit(scenario)
+    d = agent(random_state=4, episodes=5, training="in_situ").fit(free)
+    assert np.any(c.q_table_ != d.q_table_) and not d.episode_interference_.any()
 
 
 # ------------------------------------------------------ records, determinism

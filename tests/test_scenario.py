@@ -150,6 +150,34 @@ def test_random_jammers_sit_near_the_nominal_tour():
             assert d <= 30.0 + 1e-9
 
 
+def test_sample_jammers_draws_from_the_generators_prior():
+    # sample_jammers is the generator's jammer placement on any mission: on
+    # the jammer-free tour's legs within 30 m, clear of the regions, seeded,
+    # and blind to the mission's own jammers.
+    import numpy as np
+
+    from gdbn.datasets.generator import sample_jammers
+    from gdbn.datasets.tour import distance_matrix, solve_tour
+
+    s = random_scenario(10, 2, seed=21)
+    pts = np.array([s.start] + [t.position for t in s.targets])
+    tour = solve_tour(distance_matrix(pts))
+    segs = [(pts[a], pts[b]) for a, b in zip(tour, np.roll(tour, -1))]
+    draws = [sample_jammers(s, 4, np.random.default_rng(k)) for k in range(10)]
+    for d in draws:
+        assert len(d.jammers) == 4 and d.targets == s.targets and d.seed == s.seed
+        for j in d.jammers:
+            c = np.array(j.position)
+            assert min(_point_segment_distance(c, a, b) for a, b in segs) <= 30.0 + 1e-9
+            assert np.min(np.linalg.norm(pts - c, axis=1)) > j.radius_m + 10.0
+            assert j.power_w in (0.2, 0.5, 1.0)
+    assert len({tuple(d.jammers[0].position) for d in draws}) == 10
+    free = s.model_copy(update={"jammers": []})
+    assert sample_jammers(free, 4, np.random.default_rng(3)).jammers == draws[3].jammers
+    with pytest.raises(ValueError, match="n_jammers"):
+        sample_jammers(s, -1, np.random.default_rng(0))
+
+
 def _point_segment_distance(p, a, b):
     import numpy as np
 
