@@ -14,8 +14,14 @@ new observations near that jammer and, when the effective sample size drops,
 resamples systematically (in an order that keeps mirror modes' shares) and
 moves every particle with random-walk Metropolis steps on the full history,
 which leave the posterior invariant. The result is a proper Bayesian posterior
-(checked by :func:`sbc`), theta* of eq. (20) is its maximum-likelihood
-particle, and everything is batched over particles x steps x jammers.
+(checked by :func:`sbc`), and everything is batched over particles x steps x
+jammers. theta* of eq. (20) is a particle of least cumulative abnormality
+A^jam (= greatest log-likelihood) up to the noise floor: among the particles
+whose A^jam is within ``theta_star_delta_nats`` (1 nat) of the least, the
+weighted medoid. Under the gated model the likelihood is nearly flat over the arc of
+centres consistent with a boundary crossing, so the plain argmin would be an
+arbitrary point of that arc; the medoid is its middle. A mirror-ambiguous set
+is first cut to the mode of the best particle, so theta* stays in one mode.
 
 References
 ----------
@@ -839,6 +845,88 @@ def _weighted_moments(xy: Tensor, log_weights: Tensor) -> tuple[np.ndarray, np.n
     return mean.numpy().copy(), cov.numpy().copy()
 
 
+_MEDOID_MAX_REFS = 64
+
+
+def _near_optimal_medoid(
+    xy: Tensor,
+    score: Tensor,
+    delta: float,
+    weights: Tensor | None = None,
+    max_refs: int = _MEDOID_MAX_REFS,
+    mode_gap_m: float = 5.0,
+) -> int:
+    """Index of theta*: the medoid of the particles within ``delta`` nats of the best score.
+
+    ``score`` is each particle's log-likelihood (``-A^jam`` + const; ``-inf``
+    where the prior excludes it). Every member of the near-optimal set
+    ``{i : score_i >= max(score) - delta}`` minimises A^jam (eq. 20) to within
+    ``delta``. The set is first cut down to the mode of the best particle
+    (split along its principal axis at gaps wider than ``mode_gap_m``); the
+    member returned then minimises the (weighted) summed distance to the
+    others of that mode, so it lies in the middle of the mode the data
+    favour rather than wherever along it the noise put the maximum.
+
+    Parameters
+    ----------
+    xy : Tensor of shape (P, 2)
+    score : Tensor of shape (P,)
+    delta : float
+        Width of the near-optimal set in nats (0: the maximum itself).
+    weights : Tensor of shape (P,), optional
+        Importance weights of the particles: the distances are weighted by
+        them, so the medoid follows the posterior mass within the set (which
+        between resamples is not the particles' density alone). Uniform when
+        omitted (or when the members' weights vanish).
+    max_refs : int
+        The summed distances are taken against a deterministic strided subset
+        of at most this many members (cost O(members x max_refs)).
+    mode_gap_m : float
+        A gap this wide along the principal axis separates two modes.
+
+    Returns
+    -------
+    int
+        A particle index; one or two members give the best-scoring one.
+    """
+    best = int(torch.argmax(score))
+    top = float(score[best])
+    if not math.isfinite(top) or delta <= 0.0:
+        return best
+    members = torch.nonzero(score >= top - delta).reshape(-1)
+    if members.numel() > 2:
+        # Keep the mode of the best fit: split the set along its principal axis
+        # at every gap wider than mode_gap_m (as posterior_modes does). Mirror
+        # images are rarely exactly equally likely; the argmax's mode is the
+        # one the data favour, and a medoid over both could pick the other.
+        c = xy[members] - xy[members].mean(0)
+        axis = torch.linalg.eigh(c.T @ c).eigenvectors[:, -1]
+        proj = c @ axis
+        sp, _ = torch.sort(proj)
+        wide = torch.nonzero(sp[1:] - sp[:-1] > mode_gap_m).reshape(-1)
+        if wide.numel():
+            p0 = proj[int((members == best).nonzero()[0, 0])]
+            below, above = sp[wide], sp[wide + 1]
+            # the segment holding the best: from the nearest gap below to the nearest above
+            lo = float(above[above <= p0].max()) if bool((above <= p0).any()) else -math.inf
+            hi = float(below[below >= p0].min()) if bool((below >= p0).any()) else math.inf
+            members = members[(proj >= lo) & (proj <= hi)]
+    if members.numel() <= 2:
+        return best  # one or two members: both are medoids, keep the best fit
+    stride = -(-members.numel() // max_refs)
+    # float32 distances (centred coordinates lose nothing that matters here):
+    # about half the cost of float64.
+    pts = (xy[members] - xy[best]).to(torch.float32)
+    refs = pts[::stride]
+    dist_m = torch.cdist(pts, refs)
+    wr = None if weights is None else weights[members[::stride]].to(torch.float32)
+    if wr is not None and float(wr.sum()) > 0.0:
+        cost = dist_m @ wr
+    else:
+        cost = dist_m.sum(-1)
+    return int(members[int(torch.argmin(cost))])
+
+
 class _ObservationStore:
     """All accepted observations of a mission, in growable numpy arrays."""
 
@@ -975,6 +1063,15 @@ class JammerLocaliser:
         routing and ``n_trackers``).
     max_trackers : int
         At most this many trackers (further jammed observations are counted).
+    theta_star_delta_nats : float
+        Width of the near-optimal set from which theta* is taken: the
+        particles whose A^jam exceeds the least by at most this many nats
+        (0: the least itself). The default, 1 nat, is the expected
+        log-likelihood deficit of the true (x, y) below the maximum in a
+        regular fit (Wilks: chi^2_2 / 2 has mean 1), so particles inside it
+        cannot be told from the best by the data; the gated likelihood is
+        not regular (nearly flat along an arc, steep across it), so there
+        the set is most of that arc.
     compute_dtype : torch.dtype
         Precision of the (particles x steps) likelihood intermediates of block
         updates and Metropolis sweeps; float32 halves their cost and changes
@@ -1012,8 +1109,15 @@ class JammerLocaliser:
     prediction and diagnostic messages of equal variance sigma^2,
     D_KL(N(mu, sigma^2) || N(z, sigma^2)) = (mu - z)^2 / (2 sigma^2), so
     A^jam(theta) = -log p(z_1:T | theta) - T (log sigma + log(2 pi) / 2): the
-    cumulative abnormality is the negative log-likelihood up to a constant and
-    theta* is the maximum-likelihood particle.
+    cumulative abnormality is the negative log-likelihood up to a constant.
+    Differences of A^jam below ~1 nat are within the noise (in a regular
+    two-parameter fit the truth itself falls 1 nat short of the best fit on
+    average), so theta* is taken among the particles within
+    ``theta_star_delta_nats`` of the least A^jam, cut to the mode (gap-split
+    along the principal axis) of the least: the member minimising the
+    importance-weighted summed distance to the others (the weighted medoid,
+    against a strided subset of at most 64 members). With
+    ``theta_star_delta_nats=0`` it is the maximum-likelihood particle.
     """
 
     def __init__(
@@ -1038,6 +1142,7 @@ class JammerLocaliser:
         reach_margin_m: float = 10.0,
         merge_distance_m: float = 10.0,
         max_trackers: int = 50,
+        theta_star_delta_nats: float = 1.0,
         compute_dtype: torch.dtype = torch.float32,
         seed: int = 0,
     ):
@@ -1081,6 +1186,17 @@ class JammerLocaliser:
         self.reach_margin_m = float(reach_margin_m)
         self.merge_distance_m = float(merge_distance_m)
         self.max_trackers = int(max_trackers)
+        if not (
+            isinstance(theta_star_delta_nats, (int, float))
+            and not isinstance(theta_star_delta_nats, bool)
+            and math.isfinite(theta_star_delta_nats)
+            and theta_star_delta_nats >= 0
+        ):
+            raise LocalisationError(
+                "theta_star_delta_nats: expected a finite value >= 0, "
+                f"got {theta_star_delta_nats!r}"
+            )
+        self.theta_star_delta_nats = float(theta_star_delta_nats)
         if compute_dtype not in (torch.float32, torch.float64):
             raise LocalisationError(
                 f"compute_dtype: expected torch.float32 or torch.float64, got {compute_dtype!r}"
@@ -1194,7 +1310,8 @@ class JammerLocaliser:
         -------
         list of dict
             Per tracker: ``position`` [x, y], ``radius_m`` and ``power_w`` of
-            theta* (eq. 20, the maximum-likelihood particle);
+            theta* (eq. 20: the medoid of the particles within
+            ``theta_star_delta_nats`` of the least A^jam);
             ``position_mean`` and ``position_cov`` (2 x 2) of the weighted
             posterior; ``radius_mean_m``, ``power_probs`` {value: prob} (or
             ``power_mean_w``); ``ess``, ``weight_entropy`` (nats), ``n_obs``,
@@ -1269,7 +1386,7 @@ class JammerLocaliser:
         return -tr.loglik - len(tr.hist_idx) * const
 
     def theta_star(self, k: int) -> dict:
-        """theta* of eq. (20) for tracker ``k``: the particle of least A^jam."""
+        """theta* of eq. (20) for tracker ``k``: the medoid of the near-least-A^jam particles."""
         x, y, r, p = self._tracker(k).theta_star
         return {"position": [x, y], "radius_m": r, "power_w": p}
 
@@ -1695,9 +1812,13 @@ class JammerLocaliser:
             tr.reach_m = self._r_max + float(d.max()) + self.reach_margin_m
         else:
             tr.reach_m = math.inf
-        # theta* = argmin A^jam = argmax log-likelihood among particles the prior allows.
+        # theta* (eq. 20): among the particles the prior allows, those whose A^jam
+        # is within theta_star_delta_nats of the least (= log-likelihood within
+        # delta of the greatest) are equally good minimisers at the noise floor;
+        # theta* is the weighted medoid of that set's mode holding the best
+        # particle (see _near_optimal_medoid).
         score = torch.where(torch.isfinite(tr.log_weights), tr.loglik, -math.inf)
-        i = int(torch.argmax(score))
+        i = _near_optimal_medoid(tr.jammer_xy, score, self.theta_star_delta_nats, w)
         tr.theta_star_index = i
         tr.theta_star = (
             float(tr.jammer_xy[i, 0]),

@@ -86,12 +86,14 @@ def test_recovers_known_jammer_from_two_passes():
     cov = np.asarray(est["position_cov"])
     assert cov.shape == (2, 2) and np.all(np.linalg.eigvalsh(cov) >= 0)
     assert np.sqrt(np.trace(cov)) < 5.0
-    # theta* is the particle of least cumulative abnormality (eq. 19).
+    # theta* is a particle whose cumulative abnormality (eq. 19) is within
+    # theta_star_delta_nats of the least.
     a_jam = loc.cumulative_abnormality(0)
     particles, _ = loc.posterior(0)
-    best = particles["jammer_xy"][torch.argmin(a_jam)].tolist()
-    assert best == pytest.approx(est["position"])
-    assert float(a_jam.min()) == pytest.approx(est["abnormality"])
+    assert float(a_jam.min()) <= est["abnormality"] <= float(a_jam.min()) + 1.0
+    same = np.all(particles["jammer_xy"].numpy() == est["position"], axis=1)
+    assert same.any()
+    assert float(a_jam[np.flatnonzero(same)[0]]) == pytest.approx(est["abnormality"])
 
 
 def test_abnormality_is_scaled_squared_error_for_pure_model():
@@ -151,6 +153,81 @@ def test_turn_breaks_mirror_ambiguity():
     fly(loc, xy, z)
     assert weight_near(loc, 0, TRUTH, mirror) > 0.99
     assert len(loc.posterior_modes(0)) == 1
+
+
+# ------------------------------------------------------------------ theta* (eq. 20)
+
+
+def test_theta_star_is_a_central_member_of_the_near_optimal_set():
+    # A brief touch: the UAV enters the disk 5.6 m off the line through the
+    # centre, turns back after 4 m and leaves where it came in. The data only
+    # say that the centre is about r ahead of the entry point: A^jam is flat to
+    # within 1 nat over an arc of centres +-90 deg wide, and where on it the
+    # least A^jam falls is decided by the noise (for this seed the
+    # maximum-likelihood particle is 69 m from the truth). theta* is the
+    # medoid of that near-optimal set, so it sits in the middle of the arc.
+    sc = scenario([{"position": TRUTH.tolist(), "power_w": 0.5, "radius_m": 50.0}])
+    xy = path((350, 515), (465, 515), (350, 515))
+    z = simulate_sinr(sc, xy, np.random.default_rng(2))
+    loc = JammerLocaliser(sc, 1000, seed=2)
+    fly(loc, xy, z)
+    assert loc.n_trackers == 1
+    (est,) = loc.estimates()
+    a_jam = loc.cumulative_abnormality(0).numpy()
+    particles, lw = loc.posterior(0)
+    pxy = particles["jammer_xy"].numpy()
+    allowed = np.isfinite(lw.numpy())
+    delta = loc.theta_star_delta_nats
+    near = allowed & (a_jam <= a_jam[allowed].min() + delta)
+    # (a) theta* is a member of the near-optimal set, with its own radius and power.
+    (i,) = np.flatnonzero(near & np.all(pxy == est["position"], axis=1))[:1]
+    assert a_jam[i] == pytest.approx(est["abnormality"])
+    assert est["abnormality"] <= a_jam[allowed].min() + delta
+    assert est["radius_m"] == float(particles["radius_m"][i])
+    assert est["power_w"] == float(particles["power_w"][i])
+    # (b) the set is a wide arc, and theta* is much closer to the truth than a
+    # typical member (seeds 0-3: 2.5-8.5 m against member RMS errors of 31-34 m).
+    err = np.hypot(*(pxy[near] - TRUTH).T)
+    assert near.sum() > 500 and err.max() > 50.0
+    star_err = math.dist(est["position"], TRUTH)
+    assert star_err < 10.0
+    assert star_err < 0.5 * float(np.median(err))
+    assert star_err < 0.3 * float(np.sqrt(np.mean(err**2)))
+
+
+def test_near_optimal_medoid_stays_inside_the_best_mode():
+    # Two mirror modes of near-equal likelihood: theta* is a central member of
+    # the mode holding the best-scoring particle (here the smaller one, its
+    # best particle at the far edge), not a point between the modes, not the
+    # other mode, and not the edge particle itself.
+    from gdbn.inference.localisation import _near_optimal_medoid
+
+    gen = torch.Generator().manual_seed(0)
+    a = torch.tensor([0.0, 30.0]) + torch.randn(600, 2, generator=gen)
+    b = torch.tensor([0.0, -30.0]) + torch.randn(400, 2, generator=gen)
+    xy = torch.cat([a, b]).to(torch.float64)
+    score = -0.5 * torch.rand(1000, generator=gen, dtype=torch.float64)
+    edge = 600 + int(torch.argmin(b[:, 1]))
+    score[edge] = 0.0
+    score[605] = -math.inf  # excluded by the prior
+    score[606] = -1.2  # outside the 1-nat set
+    i = _near_optimal_medoid(xy, score, 1.0)
+    assert i >= 600 and i != edge
+    assert abs(float(xy[i, 1]) + 30.0) < 1.0 and abs(float(xy[i, 0])) < 1.0
+    # Without the gap (one connected cloud) every member counts: the medoid is
+    # near the centre of the whole set.
+    blob = torch.randn(1000, 2, generator=gen, dtype=torch.float64) * 10.0
+    j = _near_optimal_medoid(blob, score, 1.0)
+    assert float(torch.linalg.vector_norm(blob[j] - blob.median(0).values)) < 3.0
+    # delta = 0 (or a set of one or two) is the maximum itself.
+    assert _near_optimal_medoid(xy, score, 0.0) == edge
+    few = torch.full((1000,), -5.0, dtype=torch.float64)
+    few[[3, 700]] = torch.tensor([0.0, -0.5], dtype=torch.float64)
+    assert _near_optimal_medoid(xy, few, 1.0) == 3
+    # The strided subset of 64 references gives nearly the exact medoid
+    # (within 0.2 sd of the cloud, where the summed distance is flat).
+    exact = _near_optimal_medoid(blob, score, 1.0, max_refs=2000)
+    assert float(torch.linalg.vector_norm(blob[exact] - blob[j])) < 2.0
 
 
 # ------------------------------------------------------------------ several jammers
@@ -281,6 +358,8 @@ def test_physical_model_localises_from_rss_gradient():
         ({"position_bounds": ((0, 0), (0, 1))}, "position_bounds"),
         ({"outlier_prob": 1.0}, "outlier_prob"),
         ({"compute_dtype": torch.int64}, "compute_dtype"),
+        ({"theta_star_delta_nats": -1.0}, "theta_star_delta_nats"),
+        ({"theta_star_delta_nats": math.nan}, "theta_star_delta_nats"),
     ],
 )
 def test_bad_arguments_name_the_parameter(kwargs, name):
