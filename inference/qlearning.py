@@ -176,6 +176,24 @@ __all__ = [
 #: (160 scenarios), measured: 100 % complete, ratio 1.127, mean total
 #: interference 7.9e-5 W, largest jammed-step count 279, 67.8k training env
 #: steps and 2.6 s per N = 10 mission (a shared, loaded machine).
+#:
+#: Rounds 1-3 trained in situ. Round 4 checked the setting for
+#: ``training="prior"`` (the default since), on seeds 0..9 x N {5, 10} x
+#: J {1, 2, 3} (60 scenarios), each row one change; the final flight meets
+#: the mission's jammers for the first time, hence the larger ratios:
+#:
+#: ==========================  =====  ==============  =================
+#: change                      ratio  interference W  complete
+#: ==========================  =====  ==============  =================
+#: none (chosen)               3.89   6.7e-3          100 %
+#: alpha 0.2                   5.31   1.1e-2          96.7 %
+#: alpha 0.1                   5.92   1.2e-2          91.7 %
+#: replay_sweeps 0             5.23   1.1e-2          98.3 %
+#: epsilon (0.3, 0.03)         5.04   9.4e-3          100 %
+#: ==========================  =====  ==============  =================
+#:
+#: so the in-situ setting stands. ``prior_jammers`` = 3 is the world model's
+#: training configuration, not a tuned value.
 DEFAULT_HYPERPARAMS: dict[str, Any] = {
     "n_headings": 8,
     "cell_m": 25.0,
