@@ -3,13 +3,15 @@
 Trains the world model the way a user would (``gdbn generate`` K = 1000
 missions, N = 10, J = 3, dataset seed 0; ``gdbn train``), then runs
 ``gdbn evaluate --suite paper --workers 2`` in a fresh process: expert,
-active inference (bai) and Q-learning, plus the jammer-unaware reference, on
+active inference (bai), Q-learning trained on the jammer prior and Q-learning
+trained in situ, plus the jammer-unaware reference, on
 14 points x 20 seeds (N in 5..30 at J = 3; J in 1..8 at N = 10; scenario
 seeds 1_000_000 + 1000 k + i, checked disjoint from the training missions).
 
 Target: the evaluation finishes in <= 20 minutes on this 2-core machine.
 Reports the suite's checks at every point (interference reduction >= 0.95,
-interference <= 0.3x Q-learning's, completion time <= 1.10x the expert's,
+interference <= 0.3x Q-learning's and, as a target, in-situ Q-learning's
+final flight's; completion time <= 1.10x the expert's,
 RMSE <= 20 m and the 10 m target) and a per-point table. The outputs (results,
 summary, figures) stay in ``out/bench/evaluate`` (``--quick``: the smoke suite).
 """
@@ -49,8 +51,10 @@ def run(quick: bool = False) -> dict:
     for r in summary["points"]:
         if r["metric"] in ("total_interference_w", "completion_time_s", "learning_interference_w",
                            "interference_reduction_pooled", "interference_ratio_vs_qlearning",
-                           "interference_ratio_vs_qlearning_learning", "time_ratio_vs_expert",
-                           "loc_rmse_m", "complete", "wall_time_s"):
+                           "interference_ratio_vs_qlearning_insitu",
+                           "interference_ratio_vs_qlearning_insitu_learning",
+                           "time_ratio_vs_expert", "loc_rmse_m", "loc_rmse_posterior_mean_m",
+                           "complete", "wall_time_s"):
             table.setdefault(r["point"], {})[f"{r['policy']}.{r['metric']}"] = r["mean"]
     missed = [c for c in summary["checks"] if not c["passed"]]
     return {

@@ -2,7 +2,9 @@
 
 Flies :func:`gdbn.inference.qlearning.fly_qlearning` (training per scenario,
 then one greedy flight) on ``random_scenario(10, J, seed)`` for J = 0 and
-J = 3 and reports, per J, the completion rate, the mean training and total
+J = 3, once per training (``"prior"``: simulated copies of the mission with
+jammers from the generator's prior, the default; ``"in_situ"``: the mission
+itself), and reports, per training and J, the completion rate, the mean training and total
 time, the mean total interference (W, objective (5)'s second sum), jammed
 steps and path length, with the jammer-free nearest-neighbour tour length as
 reference. Seeds start at 100_000, disjoint from the tuning seeds (0..19).
@@ -82,9 +84,11 @@ def run(
     from gdbn.inference.qlearning import DEFAULT_HYPERPARAMS
 
     params = dict(params or {})
+    trainings = [params.pop("training")] if "training" in params else ["prior", "in_situ"]
     n = n_seeds if n_seeds is not None else (4 if quick else 20)
     seeds = list(range(EVAL_SEED0, EVAL_SEED0 + n))
-    tasks = [(n_regions, j, s, params) for j in n_jammers for s in seeds]
+    tasks = [(n_regions, j, s, {**params, "training": t})
+             for t in trainings for j in n_jammers for s in seeds]
     t0 = time.perf_counter()
     if workers > 1:
         with ProcessPoolExecutor(workers) as pool:
@@ -103,8 +107,18 @@ def run(
         "workers": workers,
         "elapsed_s": elapsed,
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count()},
-        "by_jammers": {},
+        "by_training": {},
     }
+    for training in trainings:
+        out["by_training"][training] = _summarise(
+            [r for r, t in zip(rows, tasks, strict=True) if t[3]["training"] == training],
+            [t for t in tasks if t[3]["training"] == training], n_jammers)
+    return out
+
+
+def _summarise(rows: list[dict[str, Any]], tasks: list[tuple], n_jammers: tuple[int, ...]
+               ) -> dict[str, Any]:
+    out: dict[str, Any] = {}
     free_path = None
     for j in n_jammers:
         sub = [r for r, t in zip(rows, tasks, strict=True) if t[1] == j]
@@ -122,11 +136,11 @@ def run(
         }
         if j == 0:
             free_path = summary["mean_path_length_m"]
-        out["by_jammers"][str(j)] = summary
+        out[str(j)] = summary
     if free_path is not None:
         for j in n_jammers:
-            s = out["by_jammers"][str(j)]
-            s["path_length_vs_jammer_free"] = s["mean_path_length_m"] / free_path
+            row = out[str(j)]
+            row["path_length_vs_jammer_free"] = row["mean_path_length_m"] / free_path
     return out
 
 
