@@ -797,7 +797,8 @@ class QLearningAgent:
         Returns
         -------
         RunRecord
-            ``policy="qlearning"``; ``wall_time_s`` is training plus flight
+            ``policy="qlearning"`` (``"qlearning_insitu"`` when trained in
+            situ); ``wall_time_s`` is training plus flight
             time (the agent trains per mission), both also in
             ``extra["qlearning"]`` with the hyper-parameters and the training
             curve's summary. ``complete=False`` if the greedy policy did not
@@ -841,7 +842,7 @@ class QLearningAgent:
         }
         return record_from_env(
             env,
-            policy="qlearning",
+            policy="qlearning" if self.training == "prior" else "qlearning_insitu",
             sinr_db=[float(v) for v in base.sinr_history],
             wall_time_s=float(self.training_time_s_ + flight_s),
             extra=extra,

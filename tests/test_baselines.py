@@ -27,7 +27,7 @@ def test_gdbn_fly_writes_a_schema1_record_and_plot(tmp_path):
     s = random_scenario(5, 2, seed=100_004)
     sc = save_scenario(s, tmp_path / "s.json")
     runner = CliRunner()
-    for policy in ("expert", "unaware", "qlearning"):
+    for policy in ("expert", "unaware", "qlearning", "qlearning_insitu"):
         out, fig = tmp_path / f"{policy}.json", tmp_path / f"{policy}.png"
         r = runner.invoke(app, ["fly", "--scenario", str(sc), "--policy", policy,
                                 "--out", str(out), "--plot", str(fig)])
@@ -36,6 +36,9 @@ def test_gdbn_fly_writes_a_schema1_record_and_plot(tmp_path):
         assert rec.policy == policy and json.loads(out.read_text())["schema"] == 1
         assert len(rec.trajectory) == len(rec.sinr_db) == len(rec.jammed)
         assert np.isfinite(rec.path_length_m) and fig.stat().st_size > 10_000
+        if policy.startswith("qlearning"):
+            expected = "in_situ" if policy == "qlearning_insitu" else "prior"
+            assert rec.extra["qlearning"]["training"] == expected
     r = runner.invoke(app, ["fly", "--scenario", str(sc), "--policy", "magic",
                             "--out", str(tmp_path / "x.json")])
     assert r.exit_code == 2 and "--policy" in r.output
