@@ -17,9 +17,10 @@ One loop ties the paper's four stages together:
    (eqs. 19-20) and the weighted posterior;
 4. **move** - Dictionary 2's token of theta*'s type supplies candidate
    evasive paths for the current leg; the one of least expected cost under
-   the posterior (expected exposure inside the disks, weighted as in
-   objective (5), plus length: the geometric form of eq. 21 under the gated
-   model) is executed through the Kalman attractor (eq. 14). Legs with no
+   the posterior (length plus the expected price of the disks, weighted as
+   in objective (5): the geometric form of eq. 21 under the gated model,
+   priced closed loop - a disk entered is detected at once and left, see
+   ``exit_m``) is executed through the Kalman attractor (eq. 14). Legs with no
    jammer estimate near them fly the nominal word (straight).
 
 The agent never reads the scenario's jammers: it builds its own view of the
@@ -83,6 +84,29 @@ class ActiveInferenceAgent:
         first) are scored too. A short chord through a disk is informative
         (a second boundary crossing away from the entry localises the jammer
         and shortens every later detour), a long one is not.
+    exit_m : float or None
+        Closed-loop pricing of the disks. Under the gated model the UAV
+        knows it is inside a disk from the first jammed sample, so a path
+        that enters the disk of a posterior particle is not flown through
+        it: it costs ``exit_m`` metres inside (priced like ``violation_cost_m``
+        plus the interference) and the detour from the entry point around
+        that disk, once the jammer is known, instead of the rest of the path.
+        The expected cost under the particles then rewards paths that skim
+        an uncertain disk where most of the posterior lies clear of it (the
+        observations they bring prune the arc-shaped posterior of a single
+        boundary crossing) instead of clearing the whole arc. Metres inside
+        from the start (the UAV jammed now) are priced per metre.
+        None: the open-loop expected metres inside (every chord flown to its
+        end) priced per metre, as before.
+    skim_quantiles : tuple of float
+        While a jammer posterior is spread (principal standard deviation
+        above 5 m, e.g. the arc of one boundary crossing), the words are also
+        placed, at the first of ``scales``, around the particles at these
+        weighted quantiles along its principal axis: detours of graded depth
+        into the uncertain disk, among which the closed-loop price
+        (``exit_m``) finds the one worth its risk of a short re-entry. The
+        posterior's modes and theta* alone offer only the shallowest and
+        the deepest. Empty: none.
     seed : int
         Seed of the particle systems and the plan samples.
     """
@@ -100,6 +124,8 @@ class ActiveInferenceAgent:
         switch_margin_m: float = 10.0,
         rescue_after_steps: int = 10,
         rescue_exposure_m: float = 2.0,
+        exit_m: float | None = 2.0,
+        skim_quantiles: tuple[float, ...] = (0.1, 0.3, 0.5, 0.7, 0.9),
         seed: int = 0,
     ):
         self.world_model = world_model
@@ -112,6 +138,8 @@ class ActiveInferenceAgent:
         self.switch_margin_m = switch_margin_m
         self.rescue_after_steps = rescue_after_steps
         self.rescue_exposure_m = rescue_exposure_m
+        self.exit_m = exit_m
+        self.skim_quantiles = tuple(skim_quantiles)
         self.seed = seed
 
     def get_params(self) -> dict[str, Any]:
@@ -127,6 +155,8 @@ class ActiveInferenceAgent:
             "switch_margin_m": self.switch_margin_m,
             "rescue_after_steps": self.rescue_after_steps,
             "rescue_exposure_m": self.rescue_exposure_m,
+            "exit_m": self.exit_m,
+            "skim_quantiles": list(self.skim_quantiles),
         }
 
     # ------------------------------------------------------------------ fly
@@ -196,6 +226,7 @@ class _Flight:
 
     HORIZON_M = 25.0  # metres of the evasive word executed per attractor call
     STALL_STEPS = 400  # steps without getting closer to the goal before giving up a word
+    SPREAD_M = 5.0  # posterior spread (principal standard deviation) that earns graded detours
 
     def __init__(self, agent: ActiveInferenceAgent, env: Any, known: Scenario):
         wm = agent.world_model
@@ -373,6 +404,18 @@ class _Flight:
                 )
                 for path in cand.paths.numpy():
                     candidates.append(path if lead is None else np.vstack([lead, path[1:]]))
+                skim = self._spread_hypotheses(k) if self.agent.skim_quantiles else None
+                if skim is not None:
+                    # the tightest scale around points spread along the
+                    # posterior: detours of graded depth into an uncertain
+                    # disk, for the closed-loop price to choose among
+                    cand = self.motion.candidate_paths(
+                        token, origin, goal, skim, from_xy=origin,
+                        n_max=2 * len(skim) * 2, scales=self.agent.scales[:1],
+                        radius_m=float(est["radius_m"]),
+                    )
+                    for path in cand.paths.numpy():
+                        candidates.append(path if lead is None else np.vstack([lead, path[1:]]))
         if len(threats) > 1:
             J = np.asarray([e["position"] for _, e in threats], dtype=np.float64)
             R = np.asarray([e["radius_m"] for _, e in threats], dtype=np.float64)
@@ -433,24 +476,53 @@ class _Flight:
         self._refill()
         self._last_evasion_step = int(self.base._step)
 
+    def _spread_hypotheses(self, k: int) -> np.ndarray | None:
+        """Return particles of tracker ``k`` at weighted quantiles of its principal axis.
+
+        None when the posterior is compact.
+        """
+        parts, logw = self.localiser.posterior(k)
+        w = torch.softmax(logw, 0).numpy()
+        xy = parts["jammer_xy"].numpy()
+        mean = w @ xy
+        d = xy - mean
+        cov = (w[:, None] * d).T @ d
+        val, vec = np.linalg.eigh(cov)
+        if math.sqrt(max(float(val[-1]), 0.0)) < self.SPREAD_M:
+            return None
+        proj = d @ vec[:, -1]
+        order = np.argsort(proj, kind="stable")
+        cdf = np.cumsum(w[order])
+        idx = np.searchsorted(cdf, np.asarray(self.agent.skim_quantiles))
+        return xy[order[np.minimum(idx, len(order) - 1)]]
+
     def _score(
         self, candidates: list[np.ndarray], threats: list[tuple[int, dict]]
     ) -> tuple[np.ndarray, np.ndarray]:
         """Return the expected cost (m) and expected metres inside the disks of candidates."""
-        cost = np.array([_polyline_length(c) for c in candidates])
+        lengths = np.array([_polyline_length(c) for c in candidates])
+        cost = lengths.copy()
         exposure = np.zeros(len(candidates))
         padded = _pad(candidates)
         for k, est in threats:
             parts, logw = self.localiser.posterior(k)
             w = torch.softmax(logw, 0)
-            risk = path_risk(padded, parts["jammer_xy"], w, parts["radius_m"])
             watts_per_m = float(est["power_w"]) / (self.altitude_m**2) / self.step_m
             # objective (5) prices the interference; constraint (5d) forbids the
             # disk itself (the SINR there is below Gamma_min), priced per metre
             per_m = watts_per_m * self.metres_per_watt + self.agent.violation_cost_m
-            exp_m = risk.exposure_m.numpy()
+            if self.agent.exit_m is None:
+                # open loop: every chord is flown to its end
+                risk = path_risk(padded, parts["jammer_xy"], w, parts["radius_m"])
+                exp_m = risk.exposure_m.numpy()
+                cost = cost + exp_m * per_m
+            else:
+                penalty, exp_m = _closed_loop_penalty(
+                    padded.numpy(), lengths, parts["jammer_xy"].numpy(), w.numpy(),
+                    parts["radius_m"].numpy(), per_m, self.agent.exit_m,
+                )
+                cost = cost + penalty
             exposure = exposure + exp_m
-            cost = cost + exp_m * per_m
         return cost, exposure
 
     def _leaves_area(self, candidates: list[np.ndarray]) -> np.ndarray:
@@ -745,3 +817,122 @@ def _pad(polys: list[np.ndarray]) -> torch.Tensor:
         out[i, :, 0] = np.interp(t, s, p[:, 0])
         out[i, :, 1] = np.interp(t, s, p[:, 1])
     return torch.from_numpy(out)
+
+
+def _merge_cells(
+    xy: np.ndarray, w: np.ndarray, r: np.ndarray, resolution_m: float = 2.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Merge particles of equal radius in one ``resolution_m`` cell (as :func:`path_risk`)."""
+    w = w / w.sum()
+    cell = np.floor((xy - xy.min(0)) / resolution_m).astype(np.int64)
+    kind = np.unique(r, return_inverse=True)[1].reshape(-1)
+    ny, nk = int(cell[:, 1].max()) + 1, int(kind.max()) + 1
+    _, inv = np.unique((cell[:, 0] * ny + cell[:, 1]) * nk + kind, return_inverse=True)
+    inv = inv.reshape(-1)
+    W = np.bincount(inv, w)
+    safe = np.where(W > 0, W, 1.0)
+    C = np.stack([np.bincount(inv, w * xy[:, 0]), np.bincount(inv, w * xy[:, 1])], -1)
+    return C / safe[:, None], W, np.bincount(inv, w * r) / safe
+
+
+def _around_disk_m(x: np.ndarray, g: np.ndarray, c: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Shortest length from ``x`` (on a disk's boundary) to ``g`` outside the disk, batched.
+
+    Along the arc to the tangent point of ``g`` (the nearer way round), then
+    the tangent; the straight distance when it does not cross the disk or when
+    ``g`` is inside it.
+    """
+    straight = np.hypot(*(g - x).T)
+    vg, vx = g - c, x - c
+    dg = np.hypot(*vg.T)
+    outside = dg > r
+    ratio = np.clip(r / np.maximum(dg, 1e-12), 0.0, 1.0)
+    half = np.arccos(ratio)  # angle between c->g and c->tangent point
+    ang = np.arctan2(vx[:, 1], vx[:, 0]) - np.arctan2(vg[:, 1], vg[:, 0])
+    ang = np.abs((ang + np.pi) % (2.0 * np.pi) - np.pi)  # angle between c->x and c->g
+    arc = np.clip(ang - half, 0.0, None)
+    around = r * arc + np.sqrt(np.maximum(dg * dg - r * r, 0.0))
+    # within the visible cap (ang <= half) the straight segment does not cross
+    return np.where(outside & (arc > 0), np.maximum(around, straight), straight)
+
+
+def _closed_loop_penalty(
+    paths: np.ndarray, lengths: np.ndarray, xy: np.ndarray, w: np.ndarray, radius: np.ndarray,
+    per_m: float, exit_m: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Return the expected extra cost (m) and metres inside of paths under one jammer's posterior.
+
+    Under the gated model the UAV knows it is inside a disk from the first
+    jammed sample. For particle ``i`` the cost of a path that starts outside
+    its disk and enters it at arc length ``s_i`` is therefore not the whole
+    chord priced per metre (the open-loop exposure) but: the metres flown
+    inside before turning out (``exit_m``, priced ``per_m``) plus the detour
+    from the entry point with the jammer then known (along its disk to the
+    goal's tangent), instead of the rest of the path. A path starting inside
+    the disk (the UAV jammed now) pays ``per_m`` for every metre until it
+    first leaves, then the same for a re-entry. This is the value of a plan
+    when the observations it will bring are acted on; a path skimming an
+    uncertain disk is cheap when most of the posterior lies clear of it.
+
+    The expected metres inside (the open-loop exposure of :func:`path_risk`,
+    each segment counted by its midpoint) come from the same distances.
+    """
+    n, P, _ = paths.shape
+    C, W, R = _merge_cells(xy, w, radius)
+    K = P - 1
+    out, exposure = np.zeros(n), np.zeros(n)
+    mid = 0.5 * (paths[:, 1:] + paths[:, :-1])  # (n, K, 2)
+    seg = np.hypot(*np.diff(paths, axis=1).transpose(2, 0, 1))  # (n, K)
+    s_end = np.cumsum(seg, axis=1)
+    # only midpoints in the particles' bounding box grown by the radius can be
+    # inside a disk: per path, the window of segments from the first to the last
+    lo, hi = (C - R[:, None]).min(0), (C + R[:, None]).max(0)
+    near = ((mid >= lo) & (mid <= hi)).all(-1)  # (n, K)
+    hit = np.flatnonzero(near.any(1))
+    if not hit.size:
+        return out, exposure
+    near = near[hit]
+    k_lo = near.argmax(1)
+    k_hi = K - 1 - near[:, ::-1].argmax(1)
+    width = int((k_hi - k_lo).max()) + 1
+    ks = k_lo[:, None] + np.arange(width)[None]  # (h, width)
+    valid = ks <= k_hi[:, None]
+    ks = np.minimum(ks, K - 1)
+    centre = C.mean(0)
+    pts = torch.from_numpy((mid[hit[:, None], ks] - centre).astype(np.float32))  # (h, width, 2)
+    c32 = torch.from_numpy((C - centre).astype(np.float32))
+    dx = pts[..., 0, None] - c32[:, 0]
+    dy = pts[..., 1, None] - c32[:, 1]
+    inside = dx * dx + dy * dy <= torch.from_numpy((R * R).astype(np.float32))  # (h, width, M)
+    inside &= torch.from_numpy(valid)[..., None]
+    seg_w = torch.from_numpy(np.where(valid, seg[hit[:, None], ks], 0.0).astype(np.float32))
+    mass = inside.to(torch.float32) @ torch.from_numpy(W.astype(np.float32))  # (h, width)
+    exposure[hit] = (mass * seg_w).sum(1).numpy()
+    ks_t = torch.from_numpy(ks)
+    # the first segment outside the disk: 0 for a path that starts outside it
+    # (its window starts later), else the first in the window that is not inside
+    outside = ~inside
+    first_w = outside.to(torch.uint8).argmax(1)  # (h, M)
+    any_out = outside.any(1)
+    fo = torch.where(any_out, ks_t.gather(1, first_w), torch.from_numpy(k_hi + 1)[:, None])
+    fo = torch.where(torch.from_numpy(k_lo > 0)[:, None], torch.zeros_like(fo), fo)
+    # a re-entry after that first exit: the UAV detects it there
+    again = inside & (ks_t[..., None] > fo[:, None, :])
+    entry_w = again.to(torch.uint8).argmax(1)
+    has = again.any(1).numpy()
+    entry = ks_t.gather(1, entry_w).numpy()  # (h, M)
+    fo = fo.numpy()
+    s_hit = s_end[hit]
+    # metres inside from the start (the UAV in the disk now): flown, priced per metre
+    before = np.where(fo > 0, np.take_along_axis(s_hit, np.clip(fo - 1, 0, K - 1), 1), 0.0)
+    pen = per_m * before
+    if has.any():
+        h_idx, m_idx = np.nonzero(has)
+        k_e = entry[h_idx, m_idx]
+        p_idx = hit[h_idx]
+        x = mid[p_idx, k_e]
+        s_e = s_end[p_idx, k_e] - 0.5 * seg[p_idx, k_e]
+        L = _around_disk_m(x, paths[p_idx, -1], C[m_idx], R[m_idx])
+        pen[h_idx, m_idx] += per_m * exit_m + np.maximum(s_e + L - lengths[p_idx], 0.0)
+    out[hit] = pen @ W
+    return out, exposure

@@ -65,3 +65,109 @@ def test_a_target_added_mid_flight_is_visited(world):
     rec = ActiveInferenceAgent(world, n_particles=200, seed=0).fly(s)
     assert rec.complete and sorted(rec.visited) == list(range(5))
     assert rec.total_interference_w == 0.0 and not rec.detections
+
+
+# ------------------------------------------------- closed-loop pricing of the disks
+
+
+def _dense(poly, n=600):
+    poly = np.asarray(poly, dtype=float)
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(poly, axis=0).T))])
+    t = np.linspace(0.0, s[-1], n)
+    return np.stack([np.interp(t, s, poly[:, 0]), np.interp(t, s, poly[:, 1])], -1)
+
+
+def _lengths(paths):
+    return np.array([np.hypot(*np.diff(p, axis=0).T).sum() for p in paths])
+
+
+def test_exit_m_is_recorded_and_none_restores_open_loop_pricing(world):
+    assert ActiveInferenceAgent(world).get_params()["exit_m"] == 2.0
+    assert ActiveInferenceAgent(world, exit_m=None).get_params()["exit_m"] is None
+
+
+def test_closed_loop_penalty_matches_the_geometry_of_one_known_disk():
+    from gdbn.inference.agent import _closed_loop_penalty
+
+    one = (np.zeros((1, 2)), np.ones(1), np.full(1, 50.0))
+    paths = np.stack([
+        _dense([[-100.0, 0.0], [100.0, 0.0]]),  # through the centre
+        _dense([[-100.0, 60.0], [100.0, 60.0]]),  # clear of the disk
+        _dense([[-10.0, 0.0], [-10.0, 100.0], [100.0, 100.0]]),  # starts inside
+    ])
+    pen, exposure = _closed_loop_penalty(paths, _lengths(paths), *one, per_m=10.0, exit_m=2.0)
+    # entered at x = -50: 2 m inside, then round the disk (arc 2 pi / 3 r, tangent
+    # sqrt(100^2 - 50^2)) instead of the remaining 150 m
+    around = 50.0 * 2.0 * np.pi / 3.0 + np.sqrt(100.0**2 - 50.0**2)
+    assert pen[0] == pytest.approx(10.0 * 2.0 + 50.0 + around - 200.0, abs=1.0)
+    assert pen[1] == 0.0 and exposure[1] == 0.0
+    # from inside: every metre until the first exit is flown and priced
+    assert pen[2] == pytest.approx(10.0 * np.sqrt(50.0**2 - 10.0**2), rel=0.02)
+    # the open-loop exposure is the chord, as path_risk counts it
+    assert exposure[0] == pytest.approx(100.0, abs=1.0)
+    assert exposure[2] == pytest.approx(np.sqrt(50.0**2 - 10.0**2), abs=1.0)
+
+
+def test_closed_loop_exposure_equals_path_risk():
+    import torch
+
+    from gdbn.inference.agent import _closed_loop_penalty
+    from gdbn.models.motion import path_risk
+
+    rng = np.random.default_rng(7)
+    xy = rng.normal(0.0, 15.0, size=(500, 2))
+    w = rng.uniform(0.1, 1.0, 500)
+    w /= w.sum()
+    r = np.full(500, 50.0)
+    ys = np.linspace(-90, 90, 25)
+    paths = np.stack([_dense([[-200.0, y], [200.0, y + 10.0]], 300) for y in ys])
+    _, exposure = _closed_loop_penalty(paths, _lengths(paths), xy, w, r, per_m=60.0, exit_m=2.0)
+    ref = path_risk(torch.from_numpy(paths), torch.from_numpy(xy), torch.from_numpy(w),
+                    torch.from_numpy(r)).exposure_m.numpy()
+    np.testing.assert_allclose(exposure, ref, rtol=1e-4, atol=1e-3)
+
+
+def test_an_arc_posterior_is_skimmed_closed_loop_and_cleared_open_loop():
+    """After one boundary crossing the jammer sits on an arc: clearing it all is a wide detour."""
+    from gdbn.inference.agent import _arc_path, _closed_loop_penalty
+    from gdbn.models.motion import path_risk
+
+    r = 50.0
+    entry, start, goal = np.array([0.0, 0.0]), np.array([-2.0, 0.0]), np.array([300.0, 0.0])
+    phi = np.linspace(-np.pi / 2, np.pi / 2, 181)[1:-1]  # centres ahead of the entry point
+    centres = entry + r * np.stack([np.cos(phi), np.sin(phi)], -1)
+    w = np.cos(phi) / np.cos(phi).sum()  # the crescent a 1 m step leaves is cos(phi) thick
+    radius = np.full(len(phi), r)
+    # one family of detours to the left: around the disk of each hypothesis at 1.05 r
+    paths = [_arc_path(start, goal, c, 1.05 * r, -1.0) for c in centres]  # passing above
+    paths = np.stack([_dense(p, 800) for p in paths if p is not None])
+    lengths = _lengths(paths)
+    per_m = 62.5  # violation price plus interference of a 0.5 W jammer at 200 m
+    pen, exposure = _closed_loop_penalty(paths, lengths, centres, w, radius, per_m, exit_m=2.0)
+    closed = int(np.argmin(lengths + pen))
+    opened = int(np.argmin(lengths + per_m * exposure))
+    hit = path_risk(paths[[closed]], centres, w, radius).p_enter.numpy()[0]
+    # open loop: clear (nearly) the whole arc; closed loop: a markedly shorter
+    # path that risks one short re-entry where little of the posterior lies
+    assert exposure[opened] < 1.0  # of chords up to 100 m
+    assert lengths[closed] < lengths[opened] - 50.0
+    assert 0.05 < hit < 0.6
+
+
+@pytest.mark.slow
+def test_closed_loop_pricing_shortens_seeded_flights(world):
+    # Seeded regression of the closed-loop price and the graded detours: on
+    # these eight missions they cut 488 m of detours in all (20488 -> 20000 m
+    # when written) for more jammed steps (48 -> 97, 38 of them on one mission).
+    old_m = new_m = 0.0
+    old_jammed = new_jammed = 0
+    for seed in range(500_101, 500_109):
+        s = random_scenario(6, 3, seed=seed)
+        old = ActiveInferenceAgent(world, n_particles=300, seed=0, exit_m=None,
+                                   skim_quantiles=()).fly(s)
+        new = ActiveInferenceAgent(world, n_particles=300, seed=0).fly(s)
+        assert old.complete and new.complete
+        old_m, new_m = old_m + old.path_length_m, new_m + new.path_length_m
+        old_jammed, new_jammed = old_jammed + old.jammed_steps, new_jammed + new.jammed_steps
+    assert new_m < old_m - 250.0
+    assert new_jammed <= old_jammed + 60
