@@ -107,6 +107,20 @@ class ActiveInferenceAgent:
         (``exit_m``) finds the one worth its risk of a short re-entry. The
         posterior's modes and theta* alone offer only the shallowest and
         the deepest. Empty: none.
+    inside_mass_min : float or None
+        Consistency of the closed-loop price with the UAV's own jammed
+        sample. While the UAV is jammed, a posterior that puts less than
+        this mass on disks containing it (an overconfident patch just beside
+        the true disk, the jam left as an outlier) would price the path
+        hugging that patch as clear and the UAV would fly along the inside of
+        the true disk. The disks of the most plausible threat (most mass
+        containing the UAV, else the nearest boundary) are then grown to
+        contain the UAV ``exit_m`` (at least one step) deep, the least change
+        of the posterior that agrees with the jammed sample: every metre
+        until the UAV is clear of them is priced as inside. Such samples are
+        remembered while the posterior still misses them, so the disk the
+        UAV has just left is not re-entered at the price of a clear path.
+        Closed-loop pricing only (ignored when ``exit_m`` is None). None: off.
     seed : int
         Seed of the particle systems and the plan samples.
     """
@@ -126,6 +140,7 @@ class ActiveInferenceAgent:
         rescue_exposure_m: float = 2.0,
         exit_m: float | None = 2.0,
         skim_quantiles: tuple[float, ...] = (0.1, 0.3, 0.5, 0.7, 0.9),
+        inside_mass_min: float | None = 0.5,
         seed: int = 0,
     ):
         self.world_model = world_model
@@ -140,6 +155,7 @@ class ActiveInferenceAgent:
         self.rescue_exposure_m = rescue_exposure_m
         self.exit_m = exit_m
         self.skim_quantiles = tuple(skim_quantiles)
+        self.inside_mass_min = inside_mass_min
         self.seed = seed
 
     def get_params(self) -> dict[str, Any]:
@@ -157,6 +173,7 @@ class ActiveInferenceAgent:
             "rescue_exposure_m": self.rescue_exposure_m,
             "exit_m": self.exit_m,
             "skim_quantiles": list(self.skim_quantiles),
+            "inside_mass_min": self.inside_mass_min,
         }
 
     # ------------------------------------------------------------------ fly
@@ -227,6 +244,7 @@ class _Flight:
     HORIZON_M = 25.0  # metres of the evasive word executed per attractor call
     STALL_STEPS = 400  # steps without getting closer to the goal before giving up a word
     SPREAD_M = 5.0  # posterior spread (principal standard deviation) that earns graded detours
+    UNEXPLAINED_KEEP = 64  # unexplained jammed samples remembered (inside_mass_min)
 
     def __init__(self, agent: ActiveInferenceAgent, env: Any, known: Scenario):
         wm = agent.world_model
@@ -283,6 +301,8 @@ class _Flight:
         self.active_s = np.zeros(1)
         self.active_done_m = 0.0
         self.active_goal: np.ndarray | None = None
+        self._unexplained: list[np.ndarray] = []  # jammed positions the posterior missed
+        self._checked_step = -1
 
     # ------------------------------------------------------------- planning
 
@@ -500,13 +520,24 @@ class _Flight:
         self, candidates: list[np.ndarray], threats: list[tuple[int, dict]]
     ) -> tuple[np.ndarray, np.ndarray]:
         """Return the expected cost (m) and expected metres inside the disks of candidates."""
+        # the words placed from several hypotheses often coincide: price each once
+        first: dict[tuple[int, bytes], int] = {}
+        inv = np.array([first.setdefault((len(c), np.ascontiguousarray(c).tobytes()), len(first))
+                        for c in candidates])
+        if len(first) < len(candidates):
+            uniq = [candidates[i] for i in np.unique(inv, return_index=True)[1]]
+            cost, exposure = self._score(uniq, threats)
+            return cost[inv], exposure[inv]
         lengths = np.array([_polyline_length(c) for c in candidates])
         cost = lengths.copy()
         exposure = np.zeros(len(candidates))
         padded = _pad(candidates)
+        grown = self._grown_radii(threats)
         for k, est in threats:
             parts, logw = self.localiser.posterior(k)
             w = torch.softmax(logw, 0)
+            if k in grown:
+                parts = {**parts, "radius_m": grown[k]}
             watts_per_m = float(est["power_w"]) / (self.altitude_m**2) / self.step_m
             # objective (5) prices the interference; constraint (5d) forbids the
             # disk itself (the SINR there is below Gamma_min), priced per metre
@@ -524,6 +555,70 @@ class _Flight:
                 cost = cost + penalty
             exposure = exposure + exp_m
         return cost, exposure
+
+    def _grown_radii(self, threats: list[tuple[int, dict]]) -> dict[int, torch.Tensor]:
+        """Return particle radii made to agree with jammed samples the posterior leaves unexplained.
+
+        A jammed sample is unexplained when no threat's posterior puts
+        ``inside_mass_min`` of its mass on disks containing it. Such samples
+        are remembered (the UAV knows where it was jammed after it has left),
+        and for as long as the posterior still misses them the disks of the
+        most plausible threat of each (most mass containing it, else the
+        nearest boundary, within half a radius) that miss it are grown to
+        contain it ``exit_m`` (at least one step) deep.
+        """
+        floor = self.agent.inside_mass_min
+        if floor is None or self.agent.exit_m is None or not threats:
+            return {}
+        step = int(self.base._step)
+        if self.jammed_now and self._checked_step != step:
+            self._checked_step = step
+            pos = np.asarray(self.base.position, dtype=np.float64)
+            if self._inside_mass(threats, pos[None]).max(0).values[0] < floor:
+                self._unexplained.append(pos)
+                del self._unexplained[: -self.UNEXPLAINED_KEEP]
+        if not self._unexplained:
+            return {}
+        pts = np.stack(self._unexplained)
+        mass, gap, d, inside = self._inside_mass(threats, pts, full=True)
+        depth = max(self.agent.exit_m or 0.0, self.step_m)
+        explained = mass.max(0).values >= floor
+        out: dict[int, torch.Tensor] = {}
+        for q in torch.nonzero(~explained).flatten().tolist():
+            # the most plausible threat: most mass containing it, else the nearest boundary
+            j = max(range(len(threats)), key=lambda t: (float(mass[t, q]), -float(gap[t, q])))
+            k, est = threats[j]
+            if float(gap[j, q]) > 0.5 * float(est["radius_m"]):
+                continue  # too far from every threat to be one of theirs
+            r = out.get(k, self.localiser.posterior(k)[0]["radius_m"])
+            # whole metres up: particles of equal radius in a cell still merge
+            grow = torch.ceil(d[j][:, q] + depth).to(r.dtype)
+            out[k] = torch.where(inside[j][:, q], r, torch.maximum(r, grow))
+        return out
+
+    def _inside_mass(self, threats: list[tuple[int, dict]], pts: np.ndarray, full: bool = False):
+        """Return the posterior mass of disks containing each of ``pts``, shape (threats, Q).
+
+        With ``full`` also the expected gap to the disks (threats, Q) and,
+        per threat, the particle distances and inside masks (M, Q).
+        """
+        p = torch.as_tensor(pts, dtype=torch.float64)
+        masses, gaps, ds, ins = [], [], [], []
+        for k, _ in threats:
+            parts, logw = self.localiser.posterior(k)
+            w = torch.softmax(logw.to(torch.float64), 0)
+            r = parts["radius_m"].to(torch.float64)[:, None]
+            xy = parts["jammer_xy"].to(torch.float64)
+            d = torch.sqrt(((xy[:, None, :] - p[None]) ** 2).sum(-1))  # (M, Q)
+            inside = d <= r
+            masses.append(w @ inside.to(torch.float64))
+            if full:
+                gaps.append(w @ torch.clamp(d - r, min=0.0))
+                ds.append(d)
+                ins.append(inside)
+        if not full:
+            return torch.stack(masses)
+        return torch.stack(masses), torch.stack(gaps), ds, ins
 
     def _leaves_area(self, candidates: list[np.ndarray]) -> np.ndarray:
         width, height = self.known.area_m
@@ -926,6 +1021,15 @@ def _closed_loop_penalty(
     # metres inside from the start (the UAV in the disk now): flown, priced per metre
     before = np.where(fo > 0, np.take_along_axis(s_hit, np.clip(fo - 1, 0, K - 1), 1), 0.0)
     pen = per_m * before
+    # a path that starts inside the disk and comes back to it (the retrace to
+    # the last clear point followed by a word back through the UAV's own
+    # position) re-enters a disk the UAV knows it is in: no closed-loop exit
+    # is assumed there, every metre back inside is priced
+    started = fo > 0
+    if started.any():
+        back_m = (again.to(torch.float32) * seg_w[..., None]).sum(1).numpy()
+        pen = pen + np.where(started, per_m * back_m, 0.0)
+        has = has & ~started
     if has.any():
         h_idx, m_idx = np.nonzero(has)
         k_e = entry[h_idx, m_idx]

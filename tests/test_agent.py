@@ -84,6 +84,8 @@ def _lengths(paths):
 def test_exit_m_is_recorded_and_none_restores_open_loop_pricing(world):
     assert ActiveInferenceAgent(world).get_params()["exit_m"] == 2.0
     assert ActiveInferenceAgent(world, exit_m=None).get_params()["exit_m"] is None
+    assert ActiveInferenceAgent(world).get_params()["inside_mass_min"] == 0.5
+    assert ActiveInferenceAgent(world, inside_mass_min=None).get_params()["inside_mass_min"] is None
 
 
 def test_closed_loop_penalty_matches_the_geometry_of_one_known_disk():
@@ -155,10 +157,30 @@ def test_an_arc_posterior_is_skimmed_closed_loop_and_cleared_open_loop():
 
 
 @pytest.mark.slow
+def test_coming_back_into_the_disk_one_started_in_is_priced_in_full():
+    # Inside a disk, retracing to the last clear point and then flying back
+    # through it must not be priced as a fresh entry (exit_m plus a detour):
+    # the UAV knows it is in that disk, so every metre back inside counts.
+    # (Priced as a fresh entry, the retrace-and-return word won at every step
+    # and the UAV dithered on the spot inside a disk for hundreds of steps.)
+    from gdbn.inference.agent import _closed_loop_penalty
+
+    one = (np.zeros((1, 2)), np.ones(1), np.full(1, 50.0))
+    paths = np.stack([
+        _dense([[49.0, 0.0], [51.0, 0.0], [-100.0, 0.0]]),  # out, then back through
+        _dense([[49.0, 0.0], [51.0, 0.0], [51.0, 100.0]]),  # out and away
+    ])
+    pen, _ = _closed_loop_penalty(paths, _lengths(paths), *one, per_m=10.0, exit_m=2.0)
+    assert pen[0] > 10.0 * 95.0  # ~100 m back inside, each priced
+    assert pen[1] < 10.0 * 2.0
+
+
 def test_closed_loop_pricing_shortens_seeded_flights(world):
     # Seeded regression of the closed-loop price and the graded detours: on
-    # these eight missions they cut 488 m of detours in all (20488 -> 20000 m
-    # when written) for more jammed steps (48 -> 97, 38 of them on one mission).
+    # these eight missions they cut 298 m of detours in all (20287 -> 19989 m
+    # when written) for a few more jammed steps (48 -> 55). Without the
+    # consistency with unexplained jams (inside_mass_min=None) it was
+    # 20000 m for 97 jammed steps, 45 of them on mission 500_105.
     old_m = new_m = 0.0
     old_jammed = new_jammed = 0
     for seed in range(500_101, 500_109):
@@ -169,5 +191,20 @@ def test_closed_loop_pricing_shortens_seeded_flights(world):
         assert old.complete and new.complete
         old_m, new_m = old_m + old.path_length_m, new_m + new.path_length_m
         old_jammed, new_jammed = old_jammed + old.jammed_steps, new_jammed + new.jammed_steps
-    assert new_m < old_m - 250.0
-    assert new_jammed <= old_jammed + 60
+    assert new_m < old_m - 200.0
+    assert new_jammed <= old_jammed + 15
+
+
+def test_unexplained_jam_is_not_hugged(world):
+    # Mission 500_105: after a few boundary crossings the posterior of one
+    # jammer is a compact patch ~23 m beside the true disk and the jams along
+    # its rim are left as outliers. Priced by that posterior alone, the path
+    # hugging the patch looked clear and the UAV flew 34 steps along the
+    # inside of the true disk (45 jammed steps in all, against 7 open loop).
+    # Grown to contain the jams it has seen, the disk is left (8 jammed steps,
+    # 2255 m when written).
+    s = random_scenario(6, 3, seed=500_105)
+    new = ActiveInferenceAgent(world, n_particles=300, seed=0).fly(s)
+    assert new.complete
+    assert new.jammed_steps <= 14
+    assert new.path_length_m < 2300.0  # the closed-loop time gain is kept (open loop: 2304 m)
