@@ -41,7 +41,7 @@ from gdbn.datasets.env import PointChannel, UavJammingEnv
 from gdbn.datasets.scenario import Scenario
 from gdbn.inference.localisation import JammerLocaliser
 from gdbn.inference.records import RunRecord, record_from_env
-from gdbn.models.motion import path_risk
+from gdbn.models.motion import merge_particle_cells, path_risk
 
 __all__ = ["ActiveInferenceAgent"]
 
@@ -918,16 +918,7 @@ def _merge_cells(
     xy: np.ndarray, w: np.ndarray, r: np.ndarray, resolution_m: float = 2.0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Merge particles of equal radius in one ``resolution_m`` cell (as :func:`path_risk`)."""
-    w = w / w.sum()
-    cell = np.floor((xy - xy.min(0)) / resolution_m).astype(np.int64)
-    kind = np.unique(r, return_inverse=True)[1].reshape(-1)
-    ny, nk = int(cell[:, 1].max()) + 1, int(kind.max()) + 1
-    _, inv = np.unique((cell[:, 0] * ny + cell[:, 1]) * nk + kind, return_inverse=True)
-    inv = inv.reshape(-1)
-    W = np.bincount(inv, w)
-    safe = np.where(W > 0, W, 1.0)
-    C = np.stack([np.bincount(inv, w * xy[:, 0]), np.bincount(inv, w * xy[:, 1])], -1)
-    return C / safe[:, None], W, np.bincount(inv, w * r) / safe
+    return merge_particle_cells(xy, w / w.sum(), r, resolution_m)
 
 
 def _around_disk_m(x: np.ndarray, g: np.ndarray, c: np.ndarray, r: np.ndarray) -> np.ndarray:

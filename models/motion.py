@@ -465,6 +465,41 @@ class Execution(NamedTuple):
     n_steps: torch.Tensor
 
 
+def merge_particle_cells(
+    xy: np.ndarray, w: np.ndarray, r: np.ndarray, resolution_m: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Merge weighted particles of equal radius that share a ``resolution_m`` grid cell.
+
+    Parameters
+    ----------
+    xy : ndarray of shape (M, 2)
+    w : ndarray of shape (M,)
+        Weights (not renormalised here).
+    r : ndarray of shape (M,)
+        Radii; only particles of the same radius are merged.
+    resolution_m : float
+        Cell side, > 0.
+
+    Returns
+    -------
+    centres : ndarray of shape (K, 2)
+        Weighted mean position of each occupied cell.
+    weights : ndarray of shape (K,)
+        Summed weight of each cell.
+    radii : ndarray of shape (K,)
+        Weighted mean radius of each cell.
+    """
+    cell = np.floor((xy - xy.min(0)) / resolution_m).astype(np.int64)
+    kind = np.unique(r, return_inverse=True)[1].reshape(-1)
+    ny, nk = int(cell[:, 1].max()) + 1, int(kind.max()) + 1
+    _, inv = np.unique((cell[:, 0] * ny + cell[:, 1]) * nk + kind, return_inverse=True)
+    inv = inv.reshape(-1)
+    W = np.bincount(inv, w)
+    safe = np.where(W > 0, W, 1.0)
+    C = np.stack([np.bincount(inv, w * xy[:, 0]), np.bincount(inv, w * xy[:, 1])], -1)
+    return C / safe[:, None], W, np.bincount(inv, w * r) / safe
+
+
 def path_risk(
     paths: Any,
     jammer_particles: Any,
@@ -525,17 +560,7 @@ def path_risk(
     r = np.broadcast_to(_numpy(radius_m), (M,))
     check_scalar(resolution_m, "resolution_m", numbers.Real, low=0.0)
     if resolution_m > 0:
-        cell = np.floor((C - C.min(0)) / resolution_m).astype(np.int64)
-        kind = np.unique(r, return_inverse=True)[1].reshape(-1)
-        ny, nk = int(cell[:, 1].max()) + 1, int(kind.max()) + 1
-        _, inv = np.unique((cell[:, 0] * ny + cell[:, 1]) * nk + kind, return_inverse=True)
-        inv = inv.reshape(-1)
-        W = np.bincount(inv, w)
-        safe = np.where(W > 0, W, 1.0)
-        C = np.stack([np.bincount(inv, w * C[:, 0]), np.bincount(inv, w * C[:, 1])], -1)
-        C = C / safe[:, None]
-        r = np.bincount(inv, w * r) / safe
-        w = W
+        C, w, r = merge_particle_cells(C, w, r, resolution_m)
     # Centred float32 coordinates and element-wise torch ops (one thread): on
     # a busy machine a small multi-threaded BLAS product can cost milliseconds
     # of thread wake-ups.
