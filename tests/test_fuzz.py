@@ -548,6 +548,18 @@ def bad_int(low: int | None, high: int | None) -> st.SearchStrategy[int]:
     return st.one_of(options)
 
 
+def manifest_bytes(objects: st.SearchStrategy, *scalars: st.SearchStrategy):
+    """Bytes of a bad JSON manifest: junk, deep nesting, a non-object, or a bad object."""
+    return st.one_of(
+        st.binary(max_size=64),
+        st.just(b"[" * 100_000),
+        st.one_of(st.lists(st.integers()), *scalars, text()).map(
+            lambda v: json.dumps(v).encode()
+        ),
+        objects.map(lambda d: json.dumps(d).encode()),
+    )
+
+
 def unknown_option(known: set[str]) -> st.SearchStrategy[str]:
     return st.from_regex(r"--[a-z][a-z-]{0,10}", fullmatch=True).filter(
         lambda o: o not in known and o != "--help"
@@ -706,14 +718,7 @@ def dataset_manifests() -> st.SearchStrategy[bytes]:
         # listed but missing shards
         st.just({**header, "shards": [good_shard]}),
     )
-    return st.one_of(
-        st.binary(max_size=64),
-        st.just(b"[" * 100_000),
-        st.one_of(st.lists(st.integers()), st.integers(), text()).map(
-            lambda v: json.dumps(v).encode()
-        ),
-        objects.map(lambda d: json.dumps(d).encode()),
-    )
+    return manifest_bytes(objects, st.integers())
 
 
 @FUZZ
@@ -799,12 +804,7 @@ def bundle_manifests() -> st.SearchStrategy[bytes]:
             st.from_regex(r"[0-9a-f]{64}", fullmatch=True),
         ),
     )
-    return st.one_of(
-        st.binary(max_size=64),
-        st.just(b"[" * 100_000),
-        st.one_of(st.lists(st.integers()), text()).map(lambda v: json.dumps(v).encode()),
-        objects.map(lambda d: json.dumps(d).encode()),
-    )
+    return manifest_bytes(objects)
 
 
 @FUZZ
