@@ -590,7 +590,7 @@ class _Flight:
             k, est = threats[j]
             if float(gap[j, q]) > 0.5 * float(est["radius_m"]):
                 continue  # too far from every threat to be one of theirs
-            r = out.get(k, self.localiser.posterior(k)[0]["radius_m"])
+            r = out[k] if k in out else self.localiser.posterior(k)[0]["radius_m"]
             # whole metres up: particles of equal radius in a cell still merge
             grow = torch.ceil(d[j][:, q] + depth).to(r.dtype)
             out[k] = torch.where(inside[j][:, q], r, torch.maximum(r, grow))
@@ -914,13 +914,6 @@ def _pad(polys: list[np.ndarray]) -> torch.Tensor:
     return torch.from_numpy(out)
 
 
-def _merge_cells(
-    xy: np.ndarray, w: np.ndarray, r: np.ndarray, resolution_m: float = 2.0,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Merge particles of equal radius in one ``resolution_m`` cell (as :func:`path_risk`)."""
-    return merge_particle_cells(xy, w / w.sum(), r, resolution_m)
-
-
 def _around_disk_m(x: np.ndarray, g: np.ndarray, c: np.ndarray, r: np.ndarray) -> np.ndarray:
     """Shortest length from ``x`` (on a disk's boundary) to ``g`` outside the disk, batched.
 
@@ -964,7 +957,8 @@ def _closed_loop_penalty(
     each segment counted by its midpoint) come from the same distances.
     """
     n, P, _ = paths.shape
-    C, W, R = _merge_cells(xy, w, radius)
+    # particles of equal radius in one 2 m cell merge, as in path_risk
+    C, W, R = merge_particle_cells(xy, w / w.sum(), radius, 2.0)
     K = P - 1
     out, exposure = np.zeros(n), np.zeros(n)
     mid = 0.5 * (paths[:, 1:] + paths[:, :-1])  # (n, K, 2)
