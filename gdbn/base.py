@@ -522,7 +522,9 @@ class GDBN(ABC):
             self.init(state)
             state["duration"] = torch.ones_like(state["letter"])
             self.observe(state, 0)
-            for t in range(1, n_steps):
+            # pyro.markov: step t depends on step t - 1 only, so enumeration
+            # (infer_discrete, TraceEnum_ELBO) recycles dims and stays linear in T.
+            for t in pyro.markov(range(1, n_steps)):
                 prev = state["letter"]
                 self.transition(state, t)
                 state["duration"] = torch.where(
