@@ -475,12 +475,24 @@ class GDBN(ABC):
 
     # -------------------------------------------------------- generation
 
-    def model(self, n_steps: int, observations: Any = None, n_samples: int | None = None) -> dict:
+    def model(
+        self,
+        n_steps: int,
+        observations: Any = None,
+        n_samples: int | None = None,
+        *,
+        data: dict[str, Any] | None = None,
+        context: dict[str, Any] | None = None,
+    ) -> dict:
         """Run the GDBN as a Pyro model over ``n_steps`` steps.
 
         Sites, for ``t`` in ``0 .. n_steps - 1``: ``letter_t`` (shape
         batch), ``x_t`` and ``z_t`` (shape batch + (d,)), where batch is
-        ``()`` or ``(n_samples,)`` (plate ``"sequences"``).
+        ``()`` or ``(n_samples,)`` (plate ``"sequences"``). This is the one
+        place where the per-step sites are unrolled, plated and conditioned;
+        a variant changes what a step samples through :meth:`init`,
+        :meth:`transition` and :meth:`observe` (see ``docs/design.md``,
+        "The model is the engine").
 
         Parameters
         ----------
@@ -491,28 +503,53 @@ class GDBN(ABC):
             are left unobserved).
         n_samples : int, optional
             Independent sequences drawn in parallel.
+        data : dict of str to array-like, optional
+            Further site families to condition, each of shape (T, ...) with time
+            first: entry ``name`` conditions the sites ``name_t`` (rows with a
+            non-finite value are left unobserved). ``"z"`` here is the same as
+            ``observations``.
+        context : dict, optional
+            Values the level methods read from ``state`` (e.g. a mission's
+            points); copied into the state before :meth:`init`.
 
         Returns
         -------
         dict
-            The final state (``"letter"``, ``"duration"``, ``"x"``, ``"z"``).
+            The final state (``"letter"``, ``"duration"``, ``"x"``, ``"z"`` and
+            whatever the variant's level methods keep there).
         """
         check_is_fitted(self, _FITTED)
         check_scalar(n_steps, "n_steps", numbers.Integral, low=1)
-        fn = self._unrolled
+        families = dict(data or {})
         if observations is not None:
-            z = torch.as_tensor(observations, dtype=torch.float64)
-            if z.shape != (n_steps, self.n_features_):
+            families["z"] = observations
+        sites = self._conditioned_sites(n_steps, families)
+        fn = poutine.condition(self._unrolled, data=sites) if sites else self._unrolled
+        return fn(n_steps, n_samples, dict(context or {}))
+
+    def _conditioned_sites(self, n_steps: int, families: dict[str, Any]) -> dict[str, Any]:
+        sites: dict[str, torch.Tensor] = {}
+        for name, values in families.items():
+            v = torch.as_tensor(values)
+            if v.is_floating_point():
+                v = v.to(torch.float64)
+            if name == "z" and v.shape != (n_steps, self.n_features_):
                 raise ValueError(
                     f"observations must have shape ({n_steps}, {self.n_features_}); "
-                    f"got {tuple(z.shape)}"
+                    f"got {tuple(v.shape)}"
                 )
-            data = {f"z_{t}": z[t] for t in range(n_steps) if torch.isfinite(z[t]).all()}
-            fn = poutine.condition(fn, data=data)
-        return fn(n_steps, n_samples)
+            if v.dim() == 0 or v.shape[0] != n_steps:
+                raise ValueError(
+                    f"data[{name!r}] must have shape ({n_steps}, ...) with time first; got "
+                    f"{tuple(v.shape)}"
+                )
+            for t in range(n_steps):
+                if not v.is_floating_point() or torch.isfinite(v[t]).all():
+                    sites[f"{name}_{t}"] = v[t]
+        return sites
 
-    def _unrolled(self, n_steps: int, n_samples: int | None) -> dict:
-        state: dict[str, torch.Tensor] = {}
+    def _unrolled(self, n_steps: int, n_samples: int | None, context: dict[str, Any]) -> dict:
+        state: dict[str, Any] = dict(context)
         plate = (
             contextlib.nullcontext()
             if n_samples is None
