@@ -1,0 +1,40 @@
+"""The README's Python examples run as written, in order, in a fresh directory."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import matplotlib
+import pytest
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+BLOCK = re.compile(r"^```python\n(.*?)^```", re.S | re.M)
+
+
+def python_blocks(text: str) -> list[str]:
+    return BLOCK.findall(text)
+
+
+def test_the_readme_has_python_examples():
+    blocks = python_blocks(README.read_text(encoding="utf-8"))
+    # one per use the README promises: a variant, ArviZ export, batch jobs
+    assert len(blocks) >= 3
+
+
+def test_block_extraction_sees_every_block():
+    text = "x\n```python\na = 1\n```\n```console\n$ no\n```\n```python\nb = 2\n```\n"
+    assert python_blocks(text) == ["a = 1\n", "b = 2\n"]
+
+
+@pytest.mark.slow
+def test_readme_python_examples_run(tmp_path, monkeypatch, capsys):
+    matplotlib.use("Agg")
+    monkeypatch.chdir(tmp_path)
+    namespace: dict = {"__name__": "__readme__"}
+    for i, block in enumerate(python_blocks(README.read_text(encoding="utf-8"))):
+        try:
+            exec(compile(block, f"README.md python block {i + 1}", "exec"), namespace)
+        except Exception as exc:  # re-raised with the block that failed
+            raise AssertionError(f"README python block {i + 1} failed:\n{block}") from exc
+    assert capsys.readouterr().out  # the examples show their results
