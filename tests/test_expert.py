@@ -13,12 +13,11 @@ from gdbn.datasets.channel import Channel
 from gdbn.datasets.expert import (
     Demonstration,
     ExpertPlanner,
-    _gated_segment_interference,
-    _RadioField,
-    _segment_samples,
     expert_demonstrations,
     resample_polyline,
 )
+from gdbn.datasets.expert.polyline import _segment_samples
+from gdbn.datasets.expert.radio import _gated_segment_interference, _RadioField
 from gdbn.datasets.generator import random_scenario
 from gdbn.datasets.scenario import parse_scenario
 from gdbn.datasets.tour import tour_cost
