@@ -27,6 +27,7 @@ _LAZY = {
     "UavJammingEnv": "gdbn.datasets.env",
     "solve_tour": "gdbn.datasets.tour",
     "held_karp": "gdbn.datasets.tour",
+    "mission_graph": "gdbn.datasets.tour",
     "ExpertPlanner": "gdbn.datasets.expert",
     "generate_dataset": "gdbn.datasets.generate",
     "load_dataset": "gdbn.datasets.storage",

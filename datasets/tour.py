@@ -2,18 +2,28 @@
 
 This module owns the combinatorial part of the expert: distance matrices,
 the nearest-neighbour construction, 2-opt and Or-opt local search, and the
-exact Held-Karp dynamic programme used to measure the heuristic's gap. It is
-numpy only; edge costs are any symmetric matrix, so the H0 (distance) and H1
-(distance plus weighted interference) tours share one solver.
+exact Held-Karp dynamic programme used to measure the heuristic's gap. The
+solvers are numpy only; edge costs are any symmetric matrix, so the H0
+(distance) and H1 (distance plus weighted interference) tours share one
+solver. :func:`mission_graph` gives the mission graph itself (regions and
+legs) as a networkx graph to look at; networkx is imported only there.
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+
+if TYPE_CHECKING:
+    import networkx as nx
+
+    from gdbn.datasets.scenario import Scenario
 
 __all__ = [
     "distance_matrix",
     "held_karp",
+    "mission_graph",
     "nearest_neighbour_tour",
     "solve_tour",
     "tour_cost",
@@ -196,3 +206,72 @@ def held_karp(cost: np.ndarray) -> tuple[float, np.ndarray]:
         mask ^= 1 << k
         k = int(prev_k)
     return best, np.array([0, *order[::-1]], dtype=np.int64)
+
+
+def mission_graph(
+    scenario: Scenario, *, cost: np.ndarray | None = None, order: np.ndarray | None = None
+) -> nx.Graph:
+    """Build the mission graph of eq. (7): the start, the target regions and every leg.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    cost : ndarray of shape (N + 1, N + 1), optional
+        Edge costs c_nm (e.g. :meth:`~gdbn.datasets.expert.ExpertPlanner.edge_costs`),
+        recorded as the edges' ``cost``.
+    order : array_like of shape (M + 1,), optional
+        A tour (node ids, starting at 0; the closing leg is implied): its legs
+        get ``leg = k`` (leg k runs from ``order[k]`` to ``order[k + 1]``).
+
+    Returns
+    -------
+    networkx.Graph
+        Complete graph on nodes ``0`` (the start) and ``i`` (``targets[i - 1]``).
+        Node attributes ``pos`` (x, y) in metres (pass
+        ``nx.get_node_attributes(g, "pos")`` to ``nx.draw``), ``kind``
+        (``"start"`` or ``"target"``) and ``appear_step``; edge attributes
+        ``length`` (horizontal metres), ``cost`` when given and ``leg`` on the
+        tour's legs. ``g.graph`` holds the scenario's ``name`` and the
+        ``order`` (a list, or None).
+
+    Raises
+    ------
+    ValueError
+        If ``cost`` or ``order`` do not fit the scenario's N + 1 nodes.
+    """
+    import networkx as nx
+
+    xy = np.array([scenario.start] + [t.position for t in scenario.targets], dtype=np.float64)
+    n = len(xy)
+    if cost is not None:
+        cost = np.asarray(cost, dtype=np.float64)
+        if cost.shape != (n, n):
+            raise ValueError(f"cost: expected shape ({n}, {n}), got {cost.shape}")
+    tour = None
+    if order is not None:
+        tour = [int(k) for k in np.asarray(order).reshape(-1)]
+        if (
+            not tour
+            or tour[0] != 0
+            or len(set(tour)) != len(tour)
+            or not set(tour) <= set(range(n))
+        ):
+            raise ValueError(
+                f"order: expected distinct node ids in [0, {n}) starting at 0, got {tour}"
+            )
+    graph = nx.Graph(name=scenario.name, order=tour)
+    graph.add_node(0, pos=(float(xy[0, 0]), float(xy[0, 1])), kind="start", appear_step=0)
+    for i, t in enumerate(scenario.targets, start=1):
+        graph.add_node(
+            i, pos=(float(xy[i, 0]), float(xy[i, 1])), kind="target", appear_step=t.appear_step
+        )
+    dist = distance_matrix(xy)
+    for u in range(n):
+        for v in range(u + 1, n):
+            graph.add_edge(u, v, length=float(dist[u, v]))
+            if cost is not None:
+                graph.edges[u, v]["cost"] = float(cost[u, v])
+    if tour is not None and len(tour) > 1:
+        for k in range(len(tour)):
+            graph.edges[tour[k], tour[(k + 1) % len(tour)]]["leg"] = k
+    return graph

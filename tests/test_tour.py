@@ -2,13 +2,16 @@
 
 import itertools
 
+import networkx as nx
 import numpy as np
 import pytest
 
+from gdbn.datasets.expert import ExpertPlanner
 from gdbn.datasets.generator import random_scenario
 from gdbn.datasets.tour import (
     distance_matrix,
     held_karp,
+    mission_graph,
     nearest_neighbour_tour,
     solve_tour,
     tour_cost,
@@ -104,3 +107,41 @@ def test_errors_name_the_parameter():
         solve_tour(np.zeros((3, 4)))
     with pytest.raises(ValueError, match="held_karp: n must be <= 16"):
         held_karp(np.zeros((17, 17)))
+
+
+def test_mission_graph_holds_regions_legs_and_the_tour():
+    sc = random_scenario(6, 2, 11)
+    planner = ExpertPlanner(sc)
+    g = planner.mission_graph(1)
+    assert isinstance(g, nx.Graph) and g.number_of_nodes() == 7 and g.number_of_edges() == 21
+    pos = nx.get_node_attributes(g, "pos")
+    assert pos[0] == tuple(sc.start) and pos[3] == tuple(sc.targets[2].position)
+    assert g.nodes[0]["kind"] == "start" and g.nodes[1]["kind"] == "target"
+    cost = planner.edge_costs(1)
+    dist = distance_matrix(np.array([pos[k] for k in range(7)]))
+    for u, v, data in g.edges(data=True):
+        assert data["length"] == dist[u, v] and data["cost"] == cost[u, v]
+    order = planner.tour(1)
+    assert g.graph["order"] == order.tolist()
+    legs = sorted((d["leg"], u, v) for u, v, d in g.edges(data=True) if "leg" in d)
+    assert [k for k, _, _ in legs] == list(range(7))
+    # the legs are the tour: their costs sum to its cost, and they form one Hamiltonian cycle
+    assert sum(cost[u, v] for _, u, v in legs) == pytest.approx(tour_cost(order, cost), rel=1e-12)
+    cycle = nx.Graph([(u, v) for _, u, v in legs])
+    assert nx.is_connected(cycle) and all(d == 2 for _, d in cycle.degree())
+    # networkx's own algorithms apply: the MST is a lower bound of the H0 tour's length
+    mst = nx.minimum_spanning_tree(g, weight="length").size(weight="length")
+    assert mst <= tour_cost(planner.tour(0), dist)
+
+
+def test_mission_graph_without_a_tour_and_bad_inputs():
+    sc = random_scenario(3, 0, 2)
+    g = mission_graph(sc)
+    assert g.graph["order"] is None
+    assert all("leg" not in d and "cost" not in d for _, _, d in g.edges(data=True))
+    with pytest.raises(ValueError, match=r"cost: expected shape \(4, 4\)"):
+        mission_graph(sc, cost=np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="order: expected distinct node ids"):
+        mission_graph(sc, order=[1, 0, 2, 3])
+    with pytest.raises(ValueError, match="order: expected distinct node ids"):
+        mission_graph(sc, order=[0, 1, 1, 9])

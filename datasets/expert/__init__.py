@@ -25,6 +25,7 @@ from gdbn.datasets.expert.demonstration import Demonstration
 from gdbn.datasets.expert.grid import GridPlanner
 from gdbn.datasets.expert.planner import ExpertPlanner, expert_demonstrations
 from gdbn.datasets.expert.polyline import resample_polyline
+from gdbn.datasets.expert.tangent import shortest_tangent_path, tangent_graph
 
 __all__ = [
     "Demonstration",
@@ -32,4 +33,6 @@ __all__ = [
     "GridPlanner",
     "expert_demonstrations",
     "resample_polyline",
+    "shortest_tangent_path",
+    "tangent_graph",
 ]

@@ -59,7 +59,7 @@ from gdbn.datasets.expert.polyline import (
 from gdbn.datasets.expert.radio import _gated_segment_interference, _RadioField
 from gdbn.datasets.expert.tangent import _tangent_graph_path
 from gdbn.datasets.scenario import Scenario
-from gdbn.datasets.tour import distance_matrix, solve_tour, tour_cost, two_opt
+from gdbn.datasets.tour import distance_matrix, mission_graph, solve_tour, tour_cost, two_opt
 
 __all__ = ["ExpertPlanner", "expert_demonstrations"]
 
@@ -207,6 +207,18 @@ class ExpertPlanner:
                 local = seeded
         self._tours[h] = live[local]
         return self._tours[h].copy()
+
+    def mission_graph(self, hypothesis: int):
+        """Return the mission graph with this hypothesis's edge costs and tour.
+
+        Returns
+        -------
+        networkx.Graph
+            :func:`~gdbn.datasets.tour.mission_graph` with ``cost`` =
+            :meth:`edge_costs` and the legs of :meth:`tour`.
+        """
+        h = self._check_hypothesis(hypothesis)
+        return mission_graph(self.scenario, cost=self.edge_costs(h), order=self.tour(h))
 
     # ------------------------------------------------------------------ low level
 
