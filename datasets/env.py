@@ -3,12 +3,12 @@
 This module owns :class:`UavJammingEnv`, the step-by-step simulator an agent
 flies a mission in: the UAV moves one trajectory step per action, observes its
 own position, the measured SINR and its change (never the jammers), and is
-charged the paper's objective (5) step by step. It also owns
-:class:`PointChannel`, a numpy evaluation of eqs. (1)-(4) and (6) at a single
-point (the same equations as :class:`gdbn.datasets.channel.Channel`, tested
-equal to it, at a few microseconds instead of a torch call per step), and
-:class:`DiscreteHeadingWrapper`, which turns the heading vector into a choice
-among ``n`` compass headings for tabular agents.
+charged the paper's objective (5) step by step, and keeps the episode's run
+record (:meth:`UavJammingEnv.run_metrics`). The channel it evaluates at each
+step is :class:`~gdbn.datasets.point_channel.PointChannel` (numpy, one point);
+:class:`~gdbn.datasets.headings.DiscreteHeadingWrapper` turns the heading
+vector into a choice among ``n`` compass headings for tabular agents. Both
+are re-exported here.
 
 Time convention: ``reset`` places the UAV at the start at step 0; the k-th
 action moves it to its position at step k, where the channel is evaluated with
@@ -25,11 +25,13 @@ It imports numpy and gymnasium, not torch.
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
+from gdbn.datasets.headings import DiscreteHeadingWrapper
+from gdbn.datasets.point_channel import PointChannel, PointSample
 from gdbn.datasets.scenario import Scenario
 
 __all__ = [
@@ -48,145 +50,6 @@ ENV_ID = "gdbn/UavJamming-v0"
 _VISIT_TOL_M = 1e-9
 # A heading vector shorter than this is "hold position".
 _HOLD_NORM = 1e-12
-
-
-class PointSample(NamedTuple):
-    """The true channel at one point and time step.
-
-    Attributes
-    ----------
-    signal_w : float
-        Received CBS power, numerator of eq. (4).
-    interference_w : ndarray of shape (J,)
-        I_j of eq. (3); zero while a jammer is not yet active.
-    jammed : ndarray of shape (J,), bool
-        beta_j of eq. (6); False while a jammer is not yet active.
-    sinr_db : float
-        True SINR of eq. (4) in dB.
-    effective_interference_w : float
-        ``sum_j I_j beta_j``, the summand of objective (5).
-    """
-
-    signal_w: float
-    interference_w: np.ndarray
-    jammed: np.ndarray
-    sinr_db: float
-    effective_interference_w: float
-
-
-class PointChannel:
-    """The channel of one scenario at a single point, in numpy.
-
-    The equations and conventions are those of
-    :class:`gdbn.datasets.channel.Channel` (horizontal jamming radius, losses
-    in dB, jammers moving at constant velocity and silent before
-    ``active_from_step``); this class trades batching for a per-call cost of a
-    few microseconds, which is what a step-by-step simulator needs.
-
-    Parameters
-    ----------
-    scenario : Scenario
-
-    References
-    ----------
-    Eqs. (1)-(4) and (6).
-    """
-
-    def __init__(self, scenario: Scenario):
-        ch = scenario.channel
-        self.altitude_m = float(scenario.uav.altitude_m)
-        self._h2 = self.altitude_m**2
-        self._alpha = float(ch.path_loss_exponent)
-        self._bx, self._by = (float(v) for v in scenario.base_station.position)
-        self._pb = float(scenario.base_station.power_w)
-        self._g_los = 10.0 ** (-ch.beta_los_db / 10.0)
-        self._g_nlos = 10.0 ** (-ch.beta_nlos_db / 10.0)
-        self._los = ch.los
-        if ch.los.model == "fixed":
-            p = float(ch.los.p_los)
-            self._fixed_gain: float | None = p * self._g_los + (1.0 - p) * self._g_nlos
-        else:
-            self._fixed_gain = None
-        self.noise_w = 1e-3 * 10.0 ** (ch.noise_power_dbm / 10.0)
-        self._gated = ch.jamming == "gated"
-        self._dt = float(scenario.step_duration_s)
-        jams = scenario.jammers
-        self.n_jammers = len(jams)
-        xy0 = np.array([j.position for j in jams], dtype=np.float64).reshape(-1, 2)
-        vel = np.array([j.velocity_mps for j in jams], dtype=np.float64).reshape(-1, 2)
-        self._jx0, self._jy0 = xy0[:, 0].copy(), xy0[:, 1].copy()
-        self._jvx, self._jvy = vel[:, 0].copy(), vel[:, 1].copy()
-        self._moving = bool(np.any(vel != 0.0))
-        self._power = np.array([j.power_w for j in jams], dtype=np.float64)
-        self._radius = np.array([j.radius_m for j in jams], dtype=np.float64)
-        self._active_from = np.array([j.active_from_step for j in jams], dtype=np.int64)
-        self._always_active = bool(np.all(self._active_from == 0))
-        self._empty_f = np.zeros(0, dtype=np.float64)
-        self._empty_b = np.zeros(0, dtype=bool)
-
-    def gain_range(self) -> tuple[float, float]:
-        """Smallest and largest LoS/NLoS-averaged gain the CBS link can have."""
-        if self._fixed_gain is not None:
-            return self._fixed_gain, self._fixed_gain
-        return min(self._g_los, self._g_nlos), max(self._g_los, self._g_nlos)
-
-    def jammer_positions(self, step: int) -> np.ndarray:
-        """Jammer positions at a time step, shape (J, 2) (for metrics and rendering)."""
-        t_s = step * self._dt
-        return np.stack([self._jx0 + self._jvx * t_s, self._jy0 + self._jvy * t_s], axis=-1)
-
-    def signal_w(self, x: float, y: float) -> float:
-        """Received CBS power at ``(x, y)``, eqs. (1), (2) and the numerator of (4)."""
-        dx = x - self._bx
-        dy = y - self._by
-        d = math.sqrt(dx * dx + dy * dy + self._h2)
-        gain = self._fixed_gain
-        if gain is None:
-            a, b = self._los.a, self._los.b
-            theta_deg = math.degrees(math.asin(self.altitude_m / d))
-            arg = -b * (theta_deg - a)
-            # The paper's (a, b) = (150, 15) overflow exp(); the limit is P_LoS = 0.
-            p = 1.0 / (1.0 + a * math.exp(arg)) if arg < 700.0 else 0.0
-            gain = p * self._g_los + (1.0 - p) * self._g_nlos
-        return self._pb * gain * d ** (-self._alpha)
-
-    def at(self, x: float, y: float, step: int) -> PointSample:
-        """Evaluate the true channel with the UAV at ``(x, y)`` at time ``step``.
-
-        Parameters
-        ----------
-        x, y : float
-            UAV ground position in metres.
-        step : int
-            Time step (sets moving jammers' positions and their activity).
-
-        Returns
-        -------
-        PointSample
-        """
-        signal = self.signal_w(x, y)
-        if self.n_jammers == 0:
-            felt = 0.0
-            inter, jammed, effective = self._empty_f, self._empty_b, 0.0
-        else:
-            if self._moving:
-                t_s = step * self._dt
-                ux = x - (self._jx0 + self._jvx * t_s)
-                uy = y - (self._jy0 + self._jvy * t_s)
-            else:
-                ux = x - self._jx0
-                uy = y - self._jy0
-            h = np.sqrt(ux * ux + uy * uy)
-            inter = self._power * np.sqrt(h * h + self._h2) ** (-self._alpha)
-            jammed = h <= self._radius
-            if not self._always_active:
-                active = self._active_from <= step
-                jammed &= active
-                inter = inter * active
-            effective = float(inter @ jammed)
-            felt = effective if self._gated else float(inter.sum())
-        sinr_db = 10.0 * math.log10(signal / (felt + self.noise_w))
-        return PointSample(signal, inter, jammed, sinr_db, effective)
 
 
 def _check_positive_or_none(name: str, value: Any, *, integer: bool = False) -> Any:
@@ -675,9 +538,10 @@ class UavJammingEnv(gym.Env):
             (``sum_t sum_j I_j beta_j``, watts) and ``objective``
             (``lambda_1 path_length_m + lambda_2 total_interference_w``, minus
             the return); ``jammed_steps`` (steps with any beta_j = 1);
-            ``completion_time_s`` (path length / speed, as DESIGN.md defines
-            it) and ``elapsed_s`` (steps times step duration, which also counts
-            holds and short moves); ``visited`` (visit order), ``missed``
+            ``completion_time_s`` (path length / speed, as docs/design.md,
+            "Decisions on the paper's loose ends", defines it) and
+            ``elapsed_s`` (steps times step duration, which also counts holds
+            and short moves); ``visited`` (visit order), ``missed``
             (vanished unvisited), ``complete`` (the episode terminated);
             ``min_sinr_db`` and ``sinr_violation_steps`` (true SINR below
             ``sinr_min_db``, constraint (5d)) over steps 1..T.
@@ -698,58 +562,6 @@ class UavJammingEnv(gym.Env):
             "min_sinr_db": self._min_sinr_db if self._step else math.nan,
             "sinr_violation_steps": self._violation_steps,
         }
-
-
-class DiscreteHeadingWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
-    """Choose among ``n_headings`` compass headings instead of a heading vector.
-
-    Action ``k < n_headings`` is the full step at angle ``2 pi k / n_headings``
-    counter-clockwise from +x (with 8 headings: E, NE, N, NW, W, SW, S, SE);
-    with ``include_hold`` the extra action ``n_headings`` holds position.
-    Components that are zero up to rounding are set to exactly zero, so the
-    axis headings move along the grid of ``step_m``.
-
-    Parameters
-    ----------
-    env : gymnasium.Env
-        A :class:`UavJammingEnv` (possibly wrapped).
-    n_headings : int
-        Number of headings, at least 3.
-    include_hold : bool
-        Whether to add a "hold position" action.
-
-    Attributes
-    ----------
-    headings : ndarray of shape (n_actions, 2)
-        The heading vector of every action.
-    """
-
-    def __init__(self, env: gym.Env, n_headings: int = 8, include_hold: bool = False):
-        if isinstance(n_headings, bool) or not isinstance(n_headings, (int, np.integer)):
-            raise ValueError(f"n_headings: expected an integer >= 3, got {n_headings!r}")
-        if n_headings < 3:
-            raise ValueError(f"n_headings: expected an integer >= 3, got {n_headings}")
-        gym.utils.RecordConstructorArgs.__init__(
-            self, n_headings=int(n_headings), include_hold=bool(include_hold)
-        )
-        gym.ActionWrapper.__init__(self, env)
-        angles = 2.0 * np.pi * np.arange(int(n_headings)) / int(n_headings)
-        headings = np.stack([np.cos(angles), np.sin(angles)], axis=-1)
-        headings[np.abs(headings) < 1e-12] = 0.0
-        if include_hold:
-            headings = np.vstack([headings, np.zeros((1, 2))])
-        headings.setflags(write=False)
-        self.headings = headings
-        self.action_space = gym.spaces.Discrete(len(headings))
-
-    def action(self, action: Any) -> np.ndarray:
-        """Map a discrete action to its heading vector, shape (2,)."""
-        k = int(action)
-        if k != action or not 0 <= k < len(self.headings):
-            raise ValueError(
-                f"action: expected an integer in [0, {len(self.headings) - 1}], got {action!r}"
-            )
-        return self.headings[k].copy()
 
 
 if ENV_ID not in gym.registry:
