@@ -85,20 +85,9 @@ def random_scenario(
     width, height = map(float, area_m)
     start = np.array([width / 2.0, 0.0])
 
-    regions: list[np.ndarray] = []
-    for _ in range(100 * n_regions):
-        if len(regions) == n_regions:
-            break
-        lo, hi = [edge_margin_m, edge_margin_m], [width - edge_margin_m, height - edge_margin_m]
-        p = rng.uniform(lo, hi)
-        others = np.array(regions + [start])
-        if np.min(np.linalg.norm(others - p, axis=1)) >= min_separation_m:
-            regions.append(p)
-    if len(regions) < n_regions:
-        raise ValueError(
-            f"n_regions: cannot place {n_regions} regions {min_separation_m:g} m apart "
-            f"in a {width:g} x {height:g} m area"
-        )
+    regions = _place_regions(
+        n_regions, rng, start, (width, height), edge_margin_m, min_separation_m
+    )
     pts = np.array([start] + regions)
     tour = solve_tour(distance_matrix(pts))
 
@@ -116,6 +105,43 @@ def random_scenario(
         "jammers": jammers,
     }
     return parse_scenario(data, source="random_scenario")
+
+
+def _place_regions(
+    n_regions: int,
+    rng: np.random.Generator,
+    start: np.ndarray,
+    area_m: tuple[float, float],
+    edge_margin_m: float,
+    min_separation_m: float,
+) -> list[np.ndarray]:
+    """Draw ``n_regions`` uniform regions, each ``min_separation_m`` from the others and the start.
+
+    Returns
+    -------
+    list of ndarray of shape (2,)
+
+    Raises
+    ------
+    ValueError
+        If 100 draws per region cannot place them all.
+    """
+    width, height = area_m
+    regions: list[np.ndarray] = []
+    for _ in range(100 * n_regions):
+        if len(regions) == n_regions:
+            break
+        lo, hi = [edge_margin_m, edge_margin_m], [width - edge_margin_m, height - edge_margin_m]
+        p = rng.uniform(lo, hi)
+        others = np.array(regions + [start])
+        if np.min(np.linalg.norm(others - p, axis=1)) >= min_separation_m:
+            regions.append(p)
+    if len(regions) < n_regions:
+        raise ValueError(
+            f"n_regions: cannot place {n_regions} regions {min_separation_m:g} m apart "
+            f"in a {width:g} x {height:g} m area"
+        )
+    return regions
 
 
 def _place_jammers(
