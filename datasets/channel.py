@@ -10,9 +10,10 @@ Every function broadcasts over leading dimensions: positions have shape
 hypotheses, candidate paths and particles therefore share one expression, e.g.
 UAV path ``(T, 2)`` against jammer particles ``(P, 1, 2)`` gives ``(P, T)``.
 
-Conventions (see DESIGN.md): the jamming radius is horizontal (at H = 200 m
-the 3-D distance never drops below 200 m); beta_LoS and beta_NLoS are losses in
-dB, gain = 10^(-beta/10); noise power is given in dBm.
+Conventions (see docs/design.md, "Decisions on the paper's loose ends"): the
+jamming radius is horizontal (at H = 200 m the 3-D distance never drops below
+200 m); beta_LoS and beta_NLoS are losses in dB, gain = 10^(-beta/10); noise
+power is given in dBm.
 """
 
 from __future__ import annotations

@@ -84,7 +84,8 @@ def test_los_models():
     theta = math.degrees(math.asin(200 / math.hypot(800, 200)))
     assert elev[1].item() == pytest.approx(1 / (1 + 9.61 * math.exp(-0.16 * (theta - 9.61))))
     assert elev[0] > elev[1]
-    # the paper's Phi=150, Psi=15 give P_LoS = 0 at every elevation (DESIGN.md), never NaN
+    # the paper's Phi=150, Psi=15 give P_LoS = 0 at every elevation, never NaN
+    # (docs/design.md, "Decisions on the paper's loose ends")
     paper = los_probability(uav, bs, 200.0, "elevation", a=150.0, b=15.0)
     assert torch.all(paper == 0)
 
