@@ -153,6 +153,29 @@ def read_bundle(
     from safetensors.torch import load_file
 
     root = Path(directory)
+    manifest = _read_manifest(root, kind)
+    apath = _inside(root, manifest.get("arrays_file"), "arrays_file")
+    if not apath.is_file():
+        raise BundleError(f"bundle {str(root)!r}: {apath.name} is missing")
+    digest = sha256_file(apath)
+    if digest != manifest.get("arrays_sha256"):
+        raise BundleError(
+            f"bundle {str(root)!r}: {apath.name} does not match the checksum in manifest.json "
+            "(the file was modified or truncated)"
+        )
+    declared = manifest.get("arrays")
+    if not isinstance(declared, dict):
+        raise BundleError(f"bundle {str(root)!r}: manifest.json has no 'arrays' table")
+    try:
+        arrays = load_file(str(apath))
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise BundleError(f"bundle {str(root)!r}: cannot read {apath.name}: {exc}") from None
+    _check_declared(root, arrays, declared)
+    return arrays, manifest
+
+
+def _read_manifest(root: Path, kind: str) -> dict[str, Any]:
+    """Load ``root/manifest.json`` and check its schema version and kind."""
     if not root.is_dir():
         raise BundleError(f"bundle: {str(root)!r} is not a directory")
     mpath = root / MANIFEST
@@ -176,22 +199,11 @@ def read_bundle(
         raise BundleError(
             f"bundle {str(root)!r}: kind {manifest.get('kind')!r} is not a {kind!r} bundle"
         )
-    apath = _inside(root, manifest.get("arrays_file"), "arrays_file")
-    if not apath.is_file():
-        raise BundleError(f"bundle {str(root)!r}: {apath.name} is missing")
-    digest = sha256_file(apath)
-    if digest != manifest.get("arrays_sha256"):
-        raise BundleError(
-            f"bundle {str(root)!r}: {apath.name} does not match the checksum in manifest.json "
-            "(the file was modified or truncated)"
-        )
-    declared = manifest.get("arrays")
-    if not isinstance(declared, dict):
-        raise BundleError(f"bundle {str(root)!r}: manifest.json has no 'arrays' table")
-    try:
-        arrays = load_file(str(apath))
-    except (SafetensorError, OSError, ValueError) as exc:
-        raise BundleError(f"bundle {str(root)!r}: cannot read {apath.name}: {exc}") from None
+    return manifest
+
+
+def _check_declared(root: Path, arrays: dict[str, torch.Tensor], declared: dict) -> None:
+    """Check the loaded arrays are exactly those manifest.json declares, shapes and dtypes."""
     missing = sorted(set(declared) - set(arrays))
     extra = sorted(set(arrays) - set(declared))
     if missing or extra:
@@ -206,4 +218,3 @@ def read_bundle(
                 f"bundle {str(root)!r}: array {name!r} has shape {list(t.shape)} "
                 f"{_dtype_name(t)}, manifest.json says {spec.get('shape')} {spec.get('dtype')}"
             )
-    return arrays, manifest
