@@ -29,6 +29,7 @@ _LAZY = {
     "held_karp": "gdbn.datasets.tour",
     "mission_graph": "gdbn.datasets.tour",
     "ExpertPlanner": "gdbn.datasets.expert",
+    "tangent_graph": "gdbn.datasets.expert",
     "generate_dataset": "gdbn.datasets.generate",
     "load_dataset": "gdbn.datasets.storage",
 }

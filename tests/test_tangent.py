@@ -146,6 +146,11 @@ def test_planner_tangent_path_uses_the_graph():
     # the chords of the arcs are a little shorter than the arcs (arc_tol_m)
     flown = np.linalg.norm(np.diff(poly, axis=0), axis=1).sum()
     assert length - 0.05 <= flown <= length
+    # the planner hands out the same graph for users to look at
+    mine = planner.tangent_graph(a, b)
+    assert dict(mine.nodes(data="pos")) == dict(g.nodes(data="pos"))
+    assert list(mine.edges(keys=True, data=True)) == list(g.edges(keys=True, data=True))
+    assert sum(d["length"] for _, _, d in shortest_tangent_path(mine)) == length
 
 
 @pytest.mark.parametrize(

@@ -57,7 +57,7 @@ from gdbn.datasets.expert.polyline import (
     resample_polyline,
 )
 from gdbn.datasets.expert.radio import _gated_segment_interference, _RadioField
-from gdbn.datasets.expert.tangent import _tangent_graph_path
+from gdbn.datasets.expert.tangent import _tangent_graph_path, tangent_graph
 from gdbn.datasets.scenario import Scenario
 from gdbn.datasets.tour import distance_matrix, mission_graph, solve_tour, tour_cost, two_opt
 
@@ -219,6 +219,25 @@ class ExpertPlanner:
         """
         h = self._check_hypothesis(hypothesis)
         return mission_graph(self.scenario, cost=self.edge_costs(h), order=self.tour(h))
+
+    def tangent_graph(self, a_xy, b_xy):
+        """Return the tangent graph of a leg around every margin-grown jamming disk.
+
+        Parameters
+        ----------
+        a_xy, b_xy : array_like of shape (2,)
+            The leg's ends, outside every grown disk.
+
+        Returns
+        -------
+        networkx.MultiGraph
+            :func:`~gdbn.datasets.expert.tangent.tangent_graph` of the leg among
+            the jammers' disks grown by ``margin_m``, the graph
+            :meth:`evasive_leg` searches; its shortest path is
+            :func:`~gdbn.datasets.expert.tangent.shortest_tangent_path`.
+        """
+        f = self.plan_field
+        return tangent_graph(a_xy, b_xy, f.jammer_xy, f.radius_m)
 
     # ------------------------------------------------------------------ low level
 
