@@ -89,7 +89,7 @@ def test_exit_m_is_recorded_and_none_restores_open_loop_pricing(world):
 
 
 def test_closed_loop_penalty_matches_the_geometry_of_one_known_disk():
-    from gdbn.inference.agent import _closed_loop_penalty
+    from gdbn.inference.agent_pricing import _closed_loop_penalty
 
     one = (np.zeros((1, 2)), np.ones(1), np.full(1, 50.0))
     paths = np.stack([
@@ -113,7 +113,7 @@ def test_closed_loop_penalty_matches_the_geometry_of_one_known_disk():
 def test_closed_loop_exposure_equals_path_risk():
     import torch
 
-    from gdbn.inference.agent import _closed_loop_penalty
+    from gdbn.inference.agent_pricing import _closed_loop_penalty
     from gdbn.models.motion import path_risk
 
     rng = np.random.default_rng(7)
@@ -131,7 +131,8 @@ def test_closed_loop_exposure_equals_path_risk():
 
 def test_an_arc_posterior_is_skimmed_closed_loop_and_cleared_open_loop():
     """After one boundary crossing the jammer sits on an arc: clearing it all is a wide detour."""
-    from gdbn.inference.agent import _arc_path, _closed_loop_penalty
+    from gdbn.inference.agent_geometry import _arc_path
+    from gdbn.inference.agent_pricing import _closed_loop_penalty
     from gdbn.models.motion import path_risk
 
     r = 50.0
@@ -163,7 +164,7 @@ def test_coming_back_into_the_disk_one_started_in_is_priced_in_full():
     # the UAV knows it is in that disk, so every metre back inside counts.
     # (Priced as a fresh entry, the retrace-and-return word won at every step
     # and the UAV dithered on the spot inside a disk for hundreds of steps.)
-    from gdbn.inference.agent import _closed_loop_penalty
+    from gdbn.inference.agent_pricing import _closed_loop_penalty
 
     one = (np.zeros((1, 2)), np.ones(1), np.full(1, 50.0))
     paths = np.stack([
@@ -208,3 +209,87 @@ def test_unexplained_jam_is_not_hugged(world):
     assert new.complete
     assert new.jammed_steps <= 14
     assert new.path_length_m < 2300.0  # the closed-loop time gain is kept (open loop: 2304 m)
+
+
+# ------------------------------------------------- the agent as a scikit-learn estimator
+
+
+def test_agent_is_a_scikit_learn_estimator_whose_clone_shares_the_world(world):
+    import inspect
+
+    from sklearn.base import BaseEstimator, clone
+
+    agent = ActiveInferenceAgent(world, n_particles=300, scales=[1.1, 1.3], seed=4)
+    assert isinstance(agent, BaseEstimator)
+    params = agent.get_params(deep=False)
+    assert set(params) == set(inspect.signature(ActiveInferenceAgent).parameters)
+    # the constructor stores its arguments as given (no conversion, no checks)
+    assert params["scales"] == [1.1, 1.3] and params["world_model"] is world
+    twin = clone(agent)
+    assert twin is not agent and twin.world_model is world  # the fitted world is shared
+    assert twin.get_params(deep=False) == params
+    assert agent.set_params(exit_m=None, seed=5) is agent
+    assert agent.get_params()["exit_m"] is None and agent.seed == 5
+    assert twin.get_params()["exit_m"] == 2.0  # the clone's settings are its own
+
+
+def test_settings_record_is_unchanged_by_the_estimator_api(world):
+    rec = ActiveInferenceAgent(world, n_particles=50, seed=2, scales=[1.05]).fly(
+        random_scenario(3, 0, seed=100_031)
+    )
+    assert rec.extra["agent"] == {
+        "seed": 2, "n_particles": 50, "n_plan_samples": 16, "plan_rounds": 2,
+        "scales": [1.05], "replan_every": 4, "violation_cost_m": 50.0,
+        "switch_margin_m": 10.0, "rescue_after_steps": 10, "rescue_exposure_m": 2.0,
+        "exit_m": 2.0, "skim_quantiles": [0.1, 0.3, 0.5, 0.7, 0.9], "inside_mass_min": 0.5,
+    }
+
+
+@pytest.mark.slow
+def test_set_params_then_fly_is_the_agent_built_with_those_settings(world):
+    from sklearn.base import clone
+
+    # mission 500_101 of the closed-loop regression above: open-loop pricing
+    # flies it differently, so the setting visibly reaches the flight
+    s = random_scenario(6, 3, seed=500_101)
+    agent = ActiveInferenceAgent(world, n_particles=300, seed=0)
+    closed = agent.fly(s)
+    assert clone(agent).fly(s).trajectory == closed.trajectory  # a clone flies the same
+    agent.set_params(exit_m=None, skim_quantiles=())
+    opened = agent.fly(s)
+    fresh = ActiveInferenceAgent(world, n_particles=300, seed=0, exit_m=None,
+                                 skim_quantiles=()).fly(s)
+    assert opened.trajectory == fresh.trajectory and opened.extra["agent"] == fresh.extra["agent"]
+    assert opened.trajectory != closed.trajectory
+    assert opened.extra["agent"]["exit_m"] is None
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "error"),
+    [
+        ("n_particles", 0, ValueError),
+        ("n_particles", 1.5, TypeError),
+        ("n_plan_samples", 0, ValueError),
+        ("plan_rounds", -1, ValueError),
+        ("replan_every", 0, ValueError),
+        ("violation_cost_m", -1.0, ValueError),
+        ("switch_margin_m", "10", TypeError),
+        ("rescue_after_steps", -2, ValueError),
+        ("rescue_exposure_m", -0.5, ValueError),
+        ("exit_m", -1.0, ValueError),
+        ("inside_mass_min", 1.5, ValueError),
+        ("scales", (), ValueError),
+        ("scales", (1.2, 0.0), ValueError),
+        ("scales", "1.2", TypeError),
+        ("skim_quantiles", (0.5, 1.2), ValueError),
+        ("skim_quantiles", 0.5, TypeError),
+        ("seed", -1, ValueError),
+        ("world_model", object(), TypeError),
+    ],
+)
+def test_bad_settings_are_stored_and_rejected_naming_the_field_at_fly(world, field, value, error):
+    agent = ActiveInferenceAgent(world)
+    agent.set_params(**{field: value})  # stored as given, as scikit-learn expects
+    assert getattr(agent, field) is value
+    with pytest.raises(error, match=field):
+        agent.fly(random_scenario(3, 0, seed=100_031))
