@@ -100,6 +100,12 @@ Design (every choice is a constructor argument; defaults in
 The hyper-parameters were tuned with :func:`tune` on training seeds only (see
 :data:`DEFAULT_HYPERPARAMS`); evaluation uses seeds >= 100_000.
 
+Layout: this module holds the estimator (:class:`QLearningAgent`: settings,
+``fit``, ``fly``) and :func:`fly_qlearning`; the model of the mission and its
+shaping potential are in :mod:`gdbn.inference.qlearning_env`, the episodes
+and the update in :mod:`gdbn.inference.qlearning_episode`, and tuning
+(:func:`tune`, re-exported here) in :mod:`gdbn.inference.qlearning_tuning`.
+
 References
 ----------
 Objective (5); Watkins and Dayan (1992), Q-learning; Lin (1992), experience
@@ -110,24 +116,26 @@ reinforcement learning agents.
 
 from __future__ import annotations
 
-import bisect
-import math
 import numbers
 import time
-from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import Executor
+from collections.abc import Iterable, Sequence
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from sklearn.base import BaseEstimator
 
 from gdbn._checks import check_is_fitted, check_option, check_scalar
 from gdbn.datasets.env import UavJammingEnv
 from gdbn.datasets.scenario import Scenario
+from gdbn.inference.qlearning_env import _as_env, _Mission, _MissionModel
+from gdbn.inference.qlearning_episode import _EpisodeLearner
+from gdbn.inference.qlearning_tuning import TUNING_GRID, _main, tune
 from gdbn.inference.records import RunRecord, record_from_env
 
 __all__ = [
     "DEFAULT_HYPERPARAMS",
+    "TUNING_GRID",
     "QLearningAgent",
     "fly_qlearning",
     "tune",
@@ -212,76 +220,8 @@ DEFAULT_HYPERPARAMS: dict[str, Any] = {
     "prior_jammers": 3,
 }
 
-# Weight of the Euclidean distance added to the compass-heading metric: that
-# metric has many equally short paths (e.g. E then NE, or NE then E), and this
-# tie-break picks the one that zigzags along the straight line, so the UAV
-# flies the same corridor a straight-line planner would.
-_TIE_BREAK = 1e-3
 
-
-def _heading_metric(dx: np.ndarray, dy: np.ndarray, n_headings: int) -> np.ndarray:
-    """Shortest path length from the origin to ``(dx, dy)`` using only compass headings.
-
-    The shortest such path combines the two headings that bracket the
-    direction; with bracket width ``delta = 2 pi / n`` and angle ``phi`` past
-    the lower heading its length is ``r (sin(delta - phi) + sin(phi)) / sin(delta)``
-    (the octile distance for ``n = 8``, Manhattan for ``n = 4``).
-
-    Parameters
-    ----------
-    dx, dy : ndarray of shape (...)
-        Displacement in metres.
-    n_headings : int
-
-    Returns
-    -------
-    ndarray of shape (...)
-    """
-    delta = 2.0 * math.pi / n_headings
-    r = np.hypot(dx, dy)
-    phi = np.mod(np.arctan2(dy, dx), delta)
-    return r * (np.sin(delta - phi) + np.sin(phi)) / math.sin(delta)
-
-
-class _Mission:
-    """What the agent legitimately knows of a mission, read through the env's public attributes.
-
-    Only ``targets_xy``, ``start_xy``, ``step_m``, ``area_m``, ``max_steps``
-    and the scenario's objective weights and Gamma_min are read (through
-    ``get_wrapper_attr``, so a wrapper can narrow what is visible); the
-    jammers are never touched.
-    """
-
-    def __init__(self, env: gym.Env):
-        get = env.get_wrapper_attr
-        self.targets_xy = np.array(get("targets_xy"), dtype=np.float64)
-        self.start_xy = np.array(get("start_xy"), dtype=np.float64)
-        self.step_m = float(get("step_m"))
-        self.area_m = tuple(float(v) for v in get("area_m"))
-        self.max_steps = int(get("max_steps"))
-        scenario = get("scenario")
-        self.lambda_distance = float(scenario.objective.lambda_distance)
-        self.sinr_min_db = float(scenario.channel.sinr_min_db)
-        self.n_targets = len(self.targets_xy)
-        # Goal points: the targets, then the start (goal index N).
-        self.goals_xy = np.vstack([self.targets_xy, self.start_xy[None, :]])
-
-
-def _as_env(source: Scenario | gym.Env, name: str) -> gym.Env:
-    if isinstance(source, Scenario):
-        return UavJammingEnv(source)
-    if isinstance(source, gym.Env) and isinstance(source.unwrapped, UavJammingEnv):
-        space = source.action_space
-        if not (isinstance(space, gym.spaces.Box) and space.shape == (2,)):
-            raise ValueError(
-                f"{name}: expected a UavJammingEnv with its heading-vector action space "
-                f"Box(-1, 1, (2,)), got action space {space}"
-            )
-        return source
-    raise TypeError(f"{name}: expected a Scenario or a UavJammingEnv, got {type(source).__name__}")
-
-
-class QLearningAgent:
+class QLearningAgent(_MissionModel, _EpisodeLearner, BaseEstimator):
     """Tabular Q-learning on a :class:`~gdbn.datasets.env.UavJammingEnv`, trained per mission.
 
     Parameters
@@ -354,6 +294,13 @@ class QLearningAgent:
     free_tour_m_ : float
         Length of that tour flown in straight lines (start, targets, start).
 
+    Notes
+    -----
+    A scikit-learn estimator: the constructor only stores its arguments,
+    :meth:`fit` checks them (errors name the parameter), and
+    ``get_params`` / ``set_params`` / :func:`sklearn.base.clone` work as for
+    any estimator (a clone is unfitted).
+
     References
     ----------
     Objective (5); Watkins and Dayan (1992); Ng et al. (1999); Wiewiora et al. (2003).
@@ -397,8 +344,12 @@ class QLearningAgent:
 
     # ------------------------------------------------------------ parameters
 
-    def get_params(self) -> dict[str, Any]:
-        """Return the constructor arguments as a dict (JSON-compatible values)."""
+    def _settings_record(self) -> dict[str, Any]:
+        """Return the constructor arguments as recorded in ``extra["qlearning"]["hyperparams"]``.
+
+        JSON-compatible values (lists for sequences); :meth:`get_params` is
+        scikit-learn's and returns them as given.
+        """
         return {
             "n_headings": int(self.n_headings),
             "cell_m": float(self.cell_m),
@@ -468,248 +419,6 @@ class QLearningAgent:
         if self.epsilon_decay == "linear" or e0 == 0.0:
             return e0 + frac * (e1 - e0)
         return e0 * (e1 / e0) ** frac
-
-    # ---------------------------------------------------------------- set-up
-
-    def _setup(self, mission: _Mission) -> None:
-        """Precompute the grid, headings, the nearest-neighbour tour and the step cap."""
-        n_a = int(self.n_headings)
-        angles = 2.0 * np.pi * np.arange(n_a) / n_a
-        headings = np.stack([np.cos(angles), np.sin(angles)], axis=-1)
-        headings[np.abs(headings) < 1e-12] = 0.0  # same vectors as DiscreteHeadingWrapper
-        self._headings = headings
-        self._heading_list = [h.copy() for h in headings]
-        self._macro_m = int(self.action_repeat) * mission.step_m
-        self._move = headings * self._macro_m  # (A, 2)
-        self._zeros = np.zeros(n_a)
-        self._capture_m = self._macro_m if self.capture_m is None else float(self.capture_m)
-        lam = mission.lambda_distance
-        self._scale = self._macro_m * (lam if lam > 0.0 else 1.0)
-        self._phi_coef = lam / self._scale
-        width, height = mission.area_m
-        self._nx = max(1, math.ceil(width / float(self.cell_m)))
-        self._ny = max(1, math.ceil(height / float(self.cell_m)))
-        self._edges = [mission.sinr_min_db + float(e) for e in self.sinr_edges_db]
-        self._n_levels = len(self._edges) + 1
-        self._n_goals = mission.n_targets + 1
-
-        # The nearest-neighbour order from the start over all targets: the
-        # tour the fixed target rule flies when every target is live from step 0.
-        self._goals_xy = mission.goals_xy
-        self._home = mission.n_targets
-        self._rest_cache: dict[tuple[int, bytes], float] = {}
-        order, tour_m = self._chain(mission.start_xy, np.ones(mission.n_targets, dtype=bool))
-        self.tour_order_ = np.array(order, dtype=np.int64)
-        cap = math.ceil(float(self.max_steps_factor) * max(tour_m, self._macro_m) / mission.step_m)
-        self._cap_steps = min(cap, mission.max_steps)
-        path = np.vstack([mission.start_xy, mission.goals_xy[order + [self._home]]])
-        self.free_tour_m_ = float(np.hypot(*np.diff(path, axis=0).T).sum())
-
-    def _leg_m(self, dx: float, dy: float) -> float:
-        """Free-flight length of a leg: compass-heading path (lookahead) or straight."""
-        if self.shaping == "lookahead":
-            return float(_heading_metric(np.array(dx), np.array(dy), len(self._headings)))
-        return math.hypot(dx, dy)
-
-    def _chain(self, here: np.ndarray, mask: np.ndarray) -> tuple[list[int], float]:
-        """Nearest-neighbour chain from ``here`` over the targets in ``mask``, then home.
-
-        Returns the visiting order and the free-flight length of the chain.
-        """
-        goals = self._goals_xy
-        left = [int(i) for i in np.flatnonzero(mask)]
-        order: list[int] = []
-        length = 0.0
-        while left:
-            d = np.hypot(*(goals[left] - here).T)
-            i = left.pop(int(np.argmin(d)))
-            length += self._leg_m(goals[i, 0] - here[0], goals[i, 1] - here[1])
-            order.append(i)
-            here = goals[i]
-        home = goals[self._home]
-        length += self._leg_m(home[0] - here[0], home[1] - here[1])
-        return order, length
-
-    def _rest_of_tour(self, goal: int, live: np.ndarray) -> float:
-        """Free-flight length from ``goal`` through the other live targets and home, metres.
-
-        A function of the mission state (goal and live set), so the potential
-        is one; memoised because the same states recur every episode.
-        """
-        if goal == self._home:
-            return 0.0
-        key = (goal, live.tobytes())
-        rest = self._rest_cache.get(key)
-        if rest is None:
-            mask = live.astype(bool)
-            mask[goal] = False
-            rest = self._chain(self._goals_xy[goal], mask)[1]
-            self._rest_cache[key] = rest
-        return rest
-
-    def _potentials(self, x: float, y: float, goal_xy: np.ndarray, rest: float) -> np.ndarray:
-        """Phi(s, a) for every heading, shape (n_headings,), in reward units.
-
-        ``rest`` is :meth:`_rest_of_tour` of the current goal and live set.
-        """
-        shaping = self.shaping
-        if shaping == "none":
-            return self._zeros
-        if shaping == "distance":
-            d = math.hypot(goal_xy[0] - x, goal_xy[1] - y)
-            return np.full(len(self._headings), -self._phi_coef * (d + rest))
-        dx = goal_xy[0] - x - self._move[:, 0]
-        dy = goal_xy[1] - y - self._move[:, 1]
-        metric = _heading_metric(dx, dy, len(self._headings))
-        metric += _TIE_BREAK * np.hypot(dx, dy)
-        return -self._phi_coef * (self._macro_m + metric + rest)
-
-    def _state(self, x: float, y: float, goal: int, sinr_db: float) -> int:
-        cx = min(max(int(x / self.cell_m), 0), self._nx - 1)
-        cy = min(max(int(y / self.cell_m), 0), self._ny - 1)
-        level = bisect.bisect_right(self._edges, sinr_db)
-        return ((cx * self._ny + cy) * self._n_goals + goal) * self._n_levels + level
-
-    @staticmethod
-    def _pick_goal(x: float, y: float, live: np.ndarray, mission: _Mission) -> int:
-        idx = np.flatnonzero(live)
-        if idx.size == 0:
-            return mission.n_targets
-        pts = mission.targets_xy[idx]
-        d = np.hypot(pts[:, 0] - x, pts[:, 1] - y)
-        return int(idx[int(np.argmin(d))])
-
-    # -------------------------------------------------------------- episodes
-
-    def _episode(
-        self,
-        env: gym.Env,
-        mission: _Mission,
-        q: np.ndarray,
-        rng: np.random.Generator | None,
-        epsilon: float,
-        learn: bool,
-        reset_seed: int | None,
-        replay: bool = False,
-    ) -> tuple[float, bool, int]:
-        """Fly one episode; return (objective, terminated, env steps)."""
-        obs, _ = env.reset(seed=reset_seed)
-        step = env.step
-        memory: list[tuple] | None = [] if learn and replay else None
-        n_targets = mission.n_targets
-        goals = mission.goals_xy
-        headings = self._heading_list
-        n_a = len(headings)
-        repeat = int(self.action_repeat)
-        capture = self._capture_m
-        step_m = mission.step_m
-        cap = self._cap_steps
-        alpha, gamma, scale = float(self.alpha), float(self.gamma), self._scale
-        stall_cost = self._scale / self._macro_m
-        hold = np.zeros(2)
-
-        pos = obs["position"]
-        x, y = float(pos[0]), float(pos[1])
-        live = obs["live"]
-        sinr = float(obs["sinr_db"][0])
-        goal = self._pick_goal(x, y, live, mission)
-        s = self._state(x, y, goal, sinr)
-        phi = self._potentials(x, y, goals[goal], self._rest_of_tour(goal, live))
-        n_steps, objective = 0, 0.0
-        terminated = truncated = False
-        while True:
-            if rng is not None and epsilon > 0.0 and rng.random() < epsilon:
-                a = int(rng.integers(n_a))
-            else:
-                a = int(np.argmax(q[s] + phi))
-            # ---- one macro-step: fly heading a, capture, land, or hold at home
-            gx, gy = float(goals[goal, 0]), float(goals[goal, 1])
-            reward = stall = 0.0
-            reached = False
-            at_home_waiting = goal == n_targets and math.hypot(gx - x, gy - y) <= step_m
-            k = 0
-            # Final approach lasts at most capture/step_m + 2 steps; the bound
-            # guards against a target the env never marks (it always does).
-            limit = repeat + int(capture / step_m) + 2
-            while k < limit and n_steps < cap:
-                if at_home_waiting:
-                    if k >= repeat:
-                        break
-                    action = hold
-                else:
-                    dx, dy = gx - x, gy - y
-                    dist = math.hypot(dx, dy)
-                    if dist <= capture:
-                        inv = 1.0 / max(dist, step_m) if dist > 0.0 else 0.0
-                        action = np.array([dx * inv, dy * inv])
-                    elif k < repeat:
-                        action = headings[a]
-                    else:
-                        break
-                obs, r, terminated, truncated, _ = step(action)
-                k += 1
-                n_steps += 1
-                reward += r
-                pos = obs["position"]
-                x0, y0 = x, y
-                x, y = float(pos[0]), float(pos[1])
-                # A step that moved less than step_m (a hold, a landing, a push
-                # against the area's edge) is topped up to a full step's cost.
-                stall += step_m - math.hypot(x - x0, y - y0)
-                if terminated or truncated:
-                    break
-                live = obs["live"]
-                if goal < n_targets and not live[goal]:
-                    reached = True
-                    break
-                if goal == n_targets and not at_home_waiting and math.hypot(gx - x, gy - y) <= 1e-9:
-                    # home but not done (targets still to appear): wait there
-                    reached = True
-                    break
-            objective -= reward
-            reward -= stall_cost * stall
-            done = terminated or truncated or n_steps >= cap
-            if not terminated:
-                # Truncation (the env's or the step cap) bootstraps like any step.
-                sinr = float(obs["sinr_db"][0])
-                live = obs["live"]
-                if reached and goal < n_targets:
-                    # Next goal: nearest to the target just visited (the UAV
-                    # is within the visit radius of it), which is the chain
-                    # the potential's rest-of-tour assumes, so a near-tie
-                    # cannot make the potential jump at the visit.
-                    goal = self._pick_goal(goals[goal, 0], goals[goal, 1], live, mission)
-                elif reached or goal == n_targets or not live[goal]:
-                    goal = self._pick_goal(x, y, live, mission)
-                s_next = self._state(x, y, goal, sinr)
-                phi_next = self._potentials(x, y, goals[goal], self._rest_of_tour(goal, live))
-            if learn:
-                base = reward / scale - phi[a]
-                target = base
-                if not terminated:
-                    target += gamma * float(np.max(q[s_next] + phi_next))
-                q[s, a] += alpha * (target - q[s, a])
-                if memory is not None:
-                    memory.append((s, a, base, -1 if terminated else s_next, phi_next))
-            if done:
-                if memory:
-                    self._replay(q, memory, alpha, gamma)
-                return objective, bool(terminated), n_steps
-            s, phi = s_next, phi_next
-
-    def _replay(self, q: np.ndarray, memory: list[tuple], alpha: float, gamma: float) -> None:
-        """Backward experience replay of one episode's real transitions (Lin 1992).
-
-        Sweeping from the last decision to the first carries a penalty met
-        late in the episode back along the whole path in one pass, at no env
-        step; every update is the same off-policy Q-learning update.
-        """
-        for _ in range(int(self.replay_sweeps)):
-            for s, a, base, s_next, phi_next in reversed(memory):
-                target = base
-                if s_next >= 0:
-                    target += gamma * float(np.max(q[s_next] + phi_next))
-                q[s, a] += alpha * (target - q[s, a])
 
     # ------------------------------------------------------------------ API
 
@@ -826,7 +535,7 @@ class QLearningAgent:
         base = env.unwrapped
         extra = {
             "qlearning": {
-                "hyperparams": self.get_params(),
+                "hyperparams": self._settings_record(),
                 "training_time_s": float(self.training_time_s_),
                 "flight_time_s": float(flight_s),
                 "training_env_steps": int(self.episode_steps_.sum()),
@@ -872,150 +581,6 @@ def fly_qlearning(scenario: Scenario, *, random_state: int = 0, **params: Any) -
         )
     agent = QLearningAgent(**{**DEFAULT_HYPERPARAMS, **params}, random_state=random_state)
     return agent.fit(scenario).fly(scenario)
-
-
-# ------------------------------------------------------------------- tuning
-
-
-def _tune_task(task: tuple[dict[str, Any], int, int, int]) -> dict[str, Any]:
-    params, n_regions, n_jammers, seed = task
-    from gdbn.datasets.generator import random_scenario
-
-    scenario = random_scenario(n_regions, n_jammers, seed)
-    agent = QLearningAgent(**params, random_state=seed)
-    rec = agent.fit(scenario).fly(scenario)
-    return {
-        "n_regions": n_regions,
-        "n_jammers": n_jammers,
-        "seed": seed,
-        "complete": rec.complete,
-        "objective_ratio": (rec.path_length_m + _objective_interference(scenario, rec))
-        / max(agent.free_tour_m_, 1e-9),
-        "total_interference_w": rec.total_interference_w,
-        "path_length_m": rec.path_length_m,
-        "wall_time_s": rec.wall_time_s,
-        "training_env_steps": rec.extra["qlearning"]["training_env_steps"],
-        "jammed_steps": rec.jammed_steps,
-    }
-
-
-def _objective_interference(scenario: Scenario, rec: RunRecord) -> float:
-    lam1 = float(scenario.objective.lambda_distance)
-    lam2 = float(scenario.objective.lambda_interference)
-    return lam2 * rec.total_interference_w / (lam1 if lam1 > 0 else 1.0)
-
-
-def tune(
-    grid: Iterable[dict[str, Any]],
-    *,
-    seeds: Iterable[int] = range(20),
-    n_regions: Iterable[int] = (5, 10),
-    n_jammers: Iterable[int] = (0, 1, 2, 3),
-    base: dict[str, Any] | None = None,
-    executor: Executor | None = None,
-    progress: Callable[[dict[str, Any]], None] | None = None,
-) -> list[dict[str, Any]]:
-    """Score hyper-parameter settings on training scenarios (seeds < 100_000 only).
-
-    Each setting is trained and flown on ``random_scenario(N, J, seed)`` for
-    every combination; its score is the completion rate (higher first) and
-    then the mean of objective (5) divided by ``lambda_distance`` and by the
-    jammer-free nearest-neighbour tour length (lower is better).
-
-    Parameters
-    ----------
-    grid : iterable of dict
-        Overrides of ``base`` to try.
-    seeds, n_regions, n_jammers : iterable of int
-        The training scenarios.
-    base : dict, optional
-        Starting hyper-parameters; default :data:`DEFAULT_HYPERPARAMS`.
-    executor : concurrent.futures.Executor, optional
-        Runs the (setting, scenario) tasks; default sequential.
-    progress : callable, optional
-        Called with each setting's summary as it finishes.
-
-    Returns
-    -------
-    list of dict
-        One summary per setting (``params``, ``complete_rate``,
-        ``mean_objective_ratio``, ``mean_interference_w``, ``mean_wall_time_s``,
-        ``mean_wall_time_s_n10``), best first.
-    """
-    seeds = [int(s) for s in seeds]
-    if any(s >= 100_000 for s in seeds):
-        raise ValueError(
-            f"seeds: tuning must use training seeds below 100_000 (evaluation seeds); got {seeds}"
-        )
-    base = dict(DEFAULT_HYPERPARAMS if base is None else base)
-    combos = [(n, j, s) for n in n_regions for j in n_jammers for s in seeds]
-    out = []
-    for override in grid:
-        params = {**base, **override}
-        tasks = [(params, n, j, s) for n, j, s in combos]
-        rows = list(executor.map(_tune_task, tasks)) if executor else list(map(_tune_task, tasks))
-        n10 = [r["wall_time_s"] for r in rows if r["n_regions"] == 10]
-        summary = {
-            "params": {k: (list(v) if isinstance(v, tuple) else v) for k, v in override.items()},
-            "complete_rate": float(np.mean([r["complete"] for r in rows])),
-            "mean_objective_ratio": float(np.mean([r["objective_ratio"] for r in rows])),
-            "mean_interference_w": float(np.mean([r["total_interference_w"] for r in rows])),
-            "mean_wall_time_s": float(np.mean([r["wall_time_s"] for r in rows])),
-            "mean_wall_time_s_n10": float(np.mean(n10)) if n10 else math.nan,
-            "mean_training_env_steps": float(np.mean([r["training_env_steps"] for r in rows])),
-            "max_jammed_steps": int(max(r["jammed_steps"] for r in rows)),
-        }
-        if progress is not None:
-            progress(summary)
-        out.append(summary)
-    out.sort(key=lambda r: (-r["complete_rate"], r["mean_objective_ratio"]))
-    return out
-
-
-#: The one-at-a-time changes scored by ``python -m gdbn.inference.qlearning --tune``
-#: (round 3 of the tuning note above), as overrides of :data:`DEFAULT_HYPERPARAMS`.
-TUNING_GRID: list[dict[str, Any]] = [
-    {},
-    {"replay_sweeps": 0},
-    {"alpha": 0.8},
-    {"epsilon": (0.05, 0.005)},
-    {"action_repeat": 5},
-    {"n_headings": 16},
-]
-
-
-def _main(argv: Sequence[str] | None = None) -> None:
-    import argparse
-    import json
-    from concurrent.futures import ProcessPoolExecutor
-
-    # Under ``python -m`` this module is __main__; the package's copy gives
-    # worker processes a task function they can import by name.
-    from gdbn.inference.qlearning import tune as package_tune
-
-    parser = argparse.ArgumentParser(
-        prog="python -m gdbn.inference.qlearning",
-        description="Tune the Q-learning baseline on training seeds and print JSON.",
-    )
-    parser.add_argument("--tune", action="store_true", help="score TUNING_GRID")
-    parser.add_argument("--seeds", type=int, default=20, help="training seeds 0..S-1")
-    parser.add_argument("--jammers", type=int, nargs="+", default=[1, 2, 3])
-    parser.add_argument("--regions", type=int, nargs="+", default=[5, 10])
-    parser.add_argument("--workers", type=int, default=1)
-    args = parser.parse_args(argv)
-    grid = TUNING_GRID if args.tune else [{}]
-
-    def show(summary: dict[str, Any]) -> None:
-        print(json.dumps(summary), flush=True)
-
-    kwargs = dict(
-        seeds=range(args.seeds), n_regions=args.regions, n_jammers=args.jammers, progress=show
-    )
-    if args.workers > 1:
-        with ProcessPoolExecutor(args.workers) as pool:
-            package_tune(grid, executor=pool, **kwargs)
-    else:
-        package_tune(grid, **kwargs)
 
 
 if __name__ == "__main__":

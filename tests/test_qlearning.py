@@ -14,10 +14,10 @@ from gdbn.datasets.scenario import parse_scenario
 from gdbn.inference.qlearning import (
     DEFAULT_HYPERPARAMS,
     QLearningAgent,
-    _heading_metric,
     fly_qlearning,
     tune,
 )
+from gdbn.inference.qlearning_env import _heading_metric
 from gdbn.inference.records import RunRecord
 
 
@@ -295,3 +295,61 @@ def test_ten_targets_three_jammers_complete(seed):
     scenario = random_scenario(10, 3, seed=seed)
     rec = agent(random_state=seed).fit(scenario).fly(scenario)
     assert_complete_tour(rec, scenario)
+
+
+# ------------------------------------------------- the agent as a scikit-learn estimator
+
+
+def test_agent_is_a_scikit_learn_estimator_and_clone_is_unfitted():
+    import inspect
+
+    from sklearn.base import BaseEstimator, clone
+
+    scenario = random_scenario(4, 2, seed=7)
+    a = agent(random_state=5, episodes=4, epsilon=[0.2, 0.02])
+    assert isinstance(a, BaseEstimator)
+    params = a.get_params()
+    assert set(params) == set(inspect.signature(QLearningAgent).parameters)
+    assert params["epsilon"] == [0.2, 0.02]  # stored as given
+    a.fit(scenario)
+    twin = clone(a)
+    assert twin.get_params() == params and not hasattr(twin, "q_table_")
+    twin.fit(scenario)
+    np.testing.assert_array_equal(twin.q_table_, a.q_table_)
+    assert twin.fly(scenario).trajectory == a.fly(scenario).trajectory
+
+
+def test_set_params_then_fit_is_the_agent_built_with_those_settings():
+    scenario = random_scenario(4, 2, seed=7)
+    a = agent(random_state=5, episodes=4).fit(scenario)
+    eight = a.fly(scenario)
+    assert a.set_params(n_headings=4, episodes=3) is a
+    four = a.fit(scenario).fly(scenario)
+    fresh = agent(random_state=5, episodes=3, n_headings=4).fit(scenario)
+    assert a.q_table_.shape[-1] == 4  # four compass headings now
+    np.testing.assert_array_equal(a.q_table_, fresh.q_table_)
+    assert four.trajectory == fresh.fly(scenario).trajectory != eight.trajectory
+    assert four.extra["qlearning"]["hyperparams"]["n_headings"] == 4
+
+
+def test_the_record_of_hyper_parameters_is_json_as_before():
+    rec = fly_qlearning(random_scenario(3, 0, seed=0), random_state=1, episodes=1)
+    assert rec.extra["qlearning"]["hyperparams"] == {
+        "n_headings": 8, "cell_m": 25.0, "sinr_edges_db": [0.0, 10.0], "action_repeat": 10,
+        "episodes": 1, "alpha": 0.5, "gamma": 1.0, "epsilon": [0.1, 0.01],
+        "epsilon_decay": "exponential", "shaping": "lookahead", "capture_m": None,
+        "max_steps_factor": 3.0, "replay_sweeps": 1, "training": "prior", "prior_jammers": 3,
+        "random_state": 1,
+    }
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("alpha", 1.5), ("n_headings", 2), ("epsilon", (0.1,)), ("training", "offline"),
+     ("sinr_edges_db", (10.0, 0.0))],
+)
+def test_set_params_stores_and_fit_rejects_naming_the_field(field, value):
+    a = agent().set_params(**{field: value})
+    assert a.get_params()[field] == value
+    with pytest.raises((TypeError, ValueError), match=field):
+        a.fit(random_scenario(3, 0, seed=0))
