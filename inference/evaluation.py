@@ -45,6 +45,13 @@ mean over all its flights of the mission, training included
 Seeds: point ``k`` (file order) uses scenario seeds ``seed_base + 1000 k + i``
 unless it lists its own. The training missions' seeds are recomputed from the
 model's manifest and any overlap is refused.
+
+Layout: this module runs the flights and writes every file; the suite schema
+and parsing are in :mod:`gdbn.inference.evaluation_suite`, the rows and
+schema of ``results.parquet`` in :mod:`gdbn.inference.evaluation_results`,
+the intervals, checks and tables in :mod:`gdbn.inference.evaluation_summary`
+and the figures in :mod:`gdbn.inference.evaluation_plots`. Their public
+names are re-exported here.
 """
 
 from __future__ import annotations
@@ -52,350 +59,74 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import math
 import os
 import tempfile
 import time
-import tomllib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from concurrent.futures import Executor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Any
 
-import numpy as np
-from pydantic import (
-    BaseModel,
-    ConfigDict,
-    Field,
-    StrictFloat,
-    StrictInt,
-    StrictStr,
-    ValidationError,
-    model_validator,
+from gdbn.datasets.scenario import atomic_write_text
+from gdbn.inference.evaluation_results import (
+    _add_ratios,
+    _row,
+    _write_parquet,
+    result_schema,
 )
-
-from gdbn.datasets.scenario import _loc_to_path, _short, atomic_write_text
+from gdbn.inference.evaluation_suite import (  # noqa: F401 (re-exported from their old path)
+    BUILTIN_SUITES,
+    MAX_SUITE_BYTES,
+    POLICIES,
+    Q_POLICIES,
+    REFERENCE_POLICY,
+    SEED_STRIDE,
+    SUITE_DIR,
+    SUITE_SCHEMA,
+    AgentOptions,
+    Check,
+    EpisodeSpec,
+    EvaluationError,
+    Name,
+    PointSpec,
+    PolicyName,
+    Suite,
+    load_suite,
+    parse_suite,
+    plan_tasks,
+)
+from gdbn.inference.evaluation_summary import (  # noqa: F401 (N_BOOTSTRAP re-exported)
+    N_BOOTSTRAP,
+    SUMMARY_COLUMNS,
+    format_checks,
+    summarise,
+    summary_csv,
+    summary_markdown,
+)
 
 __all__ = [
     "BUILTIN_SUITES",
+    "SUMMARY_COLUMNS",
     "EvaluationError",
     "EvaluationReport",
     "POLICIES",
     "Suite",
     "evaluate",
+    "format_checks",
     "load_suite",
+    "parse_suite",
+    "plan_tasks",
     "result_schema",
+    "summarise",
+    "summary_markdown",
 ]
 
 log = logging.getLogger(__name__)
 
-SUITE_SCHEMA = 1
 EVALUATION_KIND = "gdbn-evaluation"
-POLICIES = ("expert", "bai", "qlearning", "qlearning_insitu", "unaware")
-# Q-learning policies and the training they force (None: the suite's [qlearning] decides).
-Q_POLICIES = {"qlearning": None, "qlearning_insitu": "in_situ"}
-REFERENCE_POLICY = "unaware"
-SUITE_DIR = Path(__file__).with_name("suites")
-BUILTIN_SUITES = tuple(sorted(p.stem for p in SUITE_DIR.glob("*.toml")))
-MAX_SUITE_BYTES = 1 << 20
-SEED_STRIDE = 1000
-N_BOOTSTRAP = 2000
 # Relative cost of one flight, to start the slow ones first (better packing).
 _COST = {"bai": 10.0, "qlearning": 9.0, "qlearning_insitu": 8.0, "expert": 0.3, "unaware": 0.1}
-
-Name = Annotated[StrictStr, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
-PolicyName = Literal["expert", "bai", "qlearning", "qlearning_insitu", "unaware"]
-
-
-class EvaluationError(ValueError):
-    """A suite, model or output directory that an evaluation cannot use.
-
-    Attributes
-    ----------
-    problems : list of str
-        One line per problem, each naming the field and the offending value.
-    """
-
-    def __init__(self, problems: list[str] | str, source: str | None = None):
-        self.problems = [problems] if isinstance(problems, str) else list(problems)
-        self.source = source
-        if len(self.problems) == 1 and source is None:
-            super().__init__(self.problems[0])
-        else:
-            head = f"invalid suite{f' {source}' if source else ''}"
-            super().__init__(head + ":\n" + "\n".join(f"  - {p}" for p in self.problems))
-
-
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
-
-
-class AgentOptions(_Strict):
-    """Options of the active-inference agent (``bai``)."""
-
-    n_particles: Annotated[StrictInt, Field(ge=10, le=100_000)] = 1000
-    seed: Annotated[StrictInt, Field(ge=0, le=2**32 - 1)] = 0
-
-
-class EpisodeSpec(_Strict):
-    """Which agent flight the Fig. 3-style episode plot shows."""
-
-    point: Name
-    seed_index: Annotated[StrictInt, Field(ge=0)] = 0
-
-
-class Check(_Strict):
-    """A claim checked at every point: ``metric(policy) op value``."""
-
-    policy: PolicyName
-    metric: Name
-    op: Literal["<=", ">="]
-    value: StrictFloat | StrictInt
-    label: StrictStr = ""
-    # a target is aimed at (a miss is reported); a requirement must hold
-    target: bool = False
-
-
-class PointSpec(_Strict):
-    """One point of a sweep: a scenario generator with seeds, or scenario files."""
-
-    name: Name
-    sweep: Name = "custom"
-    regions: Annotated[StrictInt, Field(ge=1, le=200)] | None = None
-    jammers: Annotated[StrictInt, Field(ge=0, le=50)] | None = None
-    seeds: Annotated[list[Annotated[StrictInt, Field(ge=0, le=2**63 - 1)]],
-                     Field(min_length=1, max_length=SEED_STRIDE)] | None = None
-    files: Annotated[list[StrictStr], Field(min_length=1, max_length=SEED_STRIDE)] | None = None
-    x: StrictFloat | StrictInt | None = None
-
-    @model_validator(mode="after")
-    def _one_source(self) -> PointSpec:
-        if self.files is not None:
-            if self.regions is not None or self.jammers is not None or self.seeds is not None:
-                raise ValueError(
-                    "give either files or a generator (regions, jammers, seeds), not both"
-                )
-        elif self.regions is None or self.jammers is None:
-            missing = [k for k in ("regions", "jammers") if getattr(self, k) is None]
-            raise ValueError(f"a generator point needs regions and jammers; missing {missing}")
-        return self
-
-
-class Suite(_Strict):
-    """An evaluation suite (schema 1); see ``inference/suites/paper.toml``."""
-
-    schema_: StrictInt = Field(SUITE_SCHEMA, alias="schema")
-    name: Name
-    description: StrictStr = ""
-    policies: Annotated[list[PolicyName], Field(min_length=1)]
-    seeds_per_point: Annotated[StrictInt, Field(ge=1, le=SEED_STRIDE)] = 20
-    seed_base: Annotated[StrictInt, Field(ge=0, le=2**62)] = 1_000_000
-    agent: AgentOptions = AgentOptions()
-    qlearning: dict[str, Any] = {}
-    episode: EpisodeSpec | None = None
-    checks: list[Check] = []
-    points: Annotated[list[PointSpec], Field(min_length=1, max_length=1000)]
-    # where relative scenario files are looked up (the suite file's folder)
-    base_dir: StrictStr = "."
-
-    model_config = ConfigDict(
-        extra="forbid", allow_inf_nan=False, frozen=True, populate_by_name=True
-    )
-
-    @model_validator(mode="after")
-    def _consistent(self) -> Suite:
-        problems = []
-        if self.schema_ != SUITE_SCHEMA:
-            problems.append(f"schema: expected {SUITE_SCHEMA}, got {self.schema_}")
-        if len(set(self.policies)) != len(self.policies):
-            problems.append(f"policies: each policy at most once, got {self.policies}")
-        names = [p.name for p in self.points]
-        dup = sorted({n for n in names if names.count(n) > 1})
-        if dup:
-            problems.append(f"points: point names must be unique, repeated {dup}")
-        if self.episode is not None:
-            if self.episode.point not in names:
-                problems.append(
-                    f"episode.point: expected one of {names}, got {self.episode.point!r}"
-                )
-            elif "bai" not in self.policies:
-                problems.append(
-                    "episode: the episode plot shows a bai flight; add 'bai' to policies"
-                )
-            else:
-                point = self.points[names.index(self.episode.point)]
-                n = self.n_scenarios(point)
-                if self.episode.seed_index >= n:
-                    problems.append(
-                        f"episode.seed_index: expected < {n} (scenarios of point "
-                        f"{point.name!r}), got {self.episode.seed_index}"
-                    )
-        if self.qlearning:
-            from gdbn.inference.qlearning import DEFAULT_HYPERPARAMS
-
-            unknown = sorted(set(self.qlearning) - set(DEFAULT_HYPERPARAMS))
-            if unknown:
-                problems.append(
-                    f"qlearning: unknown hyper-parameter(s) {unknown}; expected some of "
-                    f"{sorted(DEFAULT_HYPERPARAMS)}"
-                )
-            else:
-                from gdbn.inference.qlearning import QLearningAgent
-
-                try:  # the values too, before any flight starts
-                    QLearningAgent(**{**DEFAULT_HYPERPARAMS, **self.qlearning})._validate_params()
-                except (TypeError, ValueError) as exc:
-                    problems.append(f"qlearning: {exc}")
-        for i, c in enumerate(self.checks):
-            if c.policy not in self.policies and c.policy != REFERENCE_POLICY:
-                problems.append(f"checks[{i}].policy: {c.policy!r} is not in policies")
-            if c.metric not in _POINT_METRICS:
-                problems.append(
-                    f"checks[{i}].metric: expected one of {sorted(_POINT_METRICS)}, "
-                    f"got {c.metric!r}"
-                )
-        if problems:
-            raise ValueError("; ".join(problems))
-        return self
-
-    def n_scenarios(self, point: PointSpec) -> int:
-        """Return how many scenarios a point flies."""
-        if point.files is not None:
-            return len(point.files)
-        return len(point.seeds) if point.seeds is not None else self.seeds_per_point
-
-    def flown_policies(self) -> list[str]:
-        """Return the suite's policies plus the reference (``unaware``), in a fixed order."""
-        return [p for p in POLICIES if p in self.policies or p == REFERENCE_POLICY]
-
-
-# ------------------------------------------------------------------ loading
-
-
-def _problems_of(exc: ValidationError) -> list[str]:
-    problems = []
-    for err in exc.errors(include_url=False):
-        path = _loc_to_path(err["loc"])
-        msg = err["msg"]
-        if err["type"] == "extra_forbidden":
-            msg = "unknown key (not part of suite schema 1)"
-        elif err["type"] == "missing":
-            msg = "missing required field"
-        elif msg.startswith("Value error, "):
-            msg = msg.removeprefix("Value error, ")
-        problems.append(f"{path}: {msg}, got {_short(err.get('input'))}")
-    return problems
-
-
-def _resolve_suite_path(suite: str | os.PathLike[str]) -> Path:
-    text = os.fspath(suite)
-    if text in BUILTIN_SUITES:
-        return SUITE_DIR / f"{text}.toml"
-    path = Path(text)
-    if path.suffix.lower() != ".toml":
-        raise EvaluationError(
-            f"suite: expected a built-in suite ({', '.join(BUILTIN_SUITES)}) or a .toml file, "
-            f"got {text!r}"
-        )
-    if not path.is_file():
-        raise EvaluationError(f"suite: no such suite file {text!r}")
-    return path
-
-
-def parse_suite(data: Any, source: str | None = None, base_dir: str | os.PathLike = ".") -> Suite:
-    """Validate a suite given as a dict (parsed TOML); errors name the field.
-
-    Raises
-    ------
-    EvaluationError
-    """
-    if not isinstance(data, dict):
-        raise EvaluationError([f"<root>: expected a table, got {type(data).__name__}"], source)
-    if "base_dir" in data:
-        raise EvaluationError(["base_dir: set from the suite file's location, not in the file"],
-                              source)
-    try:
-        suite = Suite.model_validate({**data, "base_dir": str(base_dir)})
-    except ValidationError as exc:
-        raise EvaluationError(_problems_of(exc), source) from None
-    problems = []
-    for k, point in enumerate(suite.points):
-        for i, name in enumerate(point.files or []):
-            path = Path(suite.base_dir) / name
-            if path.suffix.lower() not in (".json", ".toml"):
-                problems.append(f"points[{k}].files[{i}]: expected a .json or .toml scenario, "
-                                f"got {name!r}")
-            elif not path.is_file():
-                problems.append(f"points[{k}].files[{i}]: no such scenario file {str(path)!r}")
-    if problems:
-        raise EvaluationError(problems, source)
-    return suite
-
-
-def load_suite(suite: str | os.PathLike[str]) -> Suite:
-    """Load a built-in suite by name (``paper``, ``smoke``) or a suite TOML file.
-
-    Raises
-    ------
-    EvaluationError
-        If the name is unknown, the file unreadable or not TOML, or the suite
-        breaks schema 1 (every problem listed with its field path).
-    """
-    path = _resolve_suite_path(suite)
-    source = str(path)
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise EvaluationError(f"suite: cannot read {source!r}: {exc.strerror}") from None
-    if len(raw) > MAX_SUITE_BYTES:
-        raise EvaluationError([f"<file>: larger than {MAX_SUITE_BYTES} bytes"], source)
-    try:
-        data = tomllib.loads(raw.decode("utf-8"))
-    except UnicodeDecodeError as exc:
-        raise EvaluationError([f"<file>: not valid UTF-8 (byte {exc.start})"], source) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise EvaluationError([f"<file>: invalid TOML: {exc}"], source) from None
-    except RecursionError:
-        raise EvaluationError(["<file>: nesting too deep"], source) from None
-    return parse_suite(data, source, base_dir=path.resolve().parent)
-
-
-# ------------------------------------------------------------------ tasks
-
-
-def plan_tasks(suite: Suite) -> list[dict[str, Any]]:
-    """Every flight of a suite, in result order (point, scenario, policy)."""
-    tasks = []
-    for k, point in enumerate(suite.points):
-        n = suite.n_scenarios(point)
-        for i in range(n):
-            base = {
-                "point": point.name,
-                "point_index": k,
-                "sweep": point.sweep,
-                "x": float(point.x if point.x is not None else _default_x(point, k)),
-                "seed_index": i,
-            }
-            if point.files is not None:
-                base.update(file=str(Path(suite.base_dir) / point.files[i]), regions=None,
-                            jammers=None, scenario_seed=None)
-            else:
-                seed = (point.seeds[i] if point.seeds is not None
-                        else suite.seed_base + SEED_STRIDE * k + i)
-                base.update(file=None, regions=point.regions, jammers=point.jammers,
-                            scenario_seed=int(seed))
-            for policy in suite.flown_policies():
-                tasks.append({**base, "policy": policy, "id": f"{point.name}/{i:04d}-{policy}"})
-    return tasks
-
-
-def _default_x(point: PointSpec, k: int) -> float:
-    if point.sweep == "regions" and point.regions is not None:
-        return point.regions
-    if point.sweep == "jammers" and point.jammers is not None:
-        return point.jammers
-    return k
 
 
 def _scenario_of(task: dict[str, Any]):
@@ -449,118 +180,6 @@ def _fly_task(task: dict[str, Any]) -> dict[str, Any]:
     if task.get("keep_record"):
         out["record"] = record.to_dict()
     return out
-
-
-def _row(task: dict[str, Any], scenario: Any, record: Any) -> dict[str, Any]:
-    traj = np.asarray(record.trajectory, dtype=float)
-    est = np.array([e.position for e in record.jammer_estimates], dtype=float).reshape(-1, 2)
-    means = np.array((record.extra or {}).get("jammer_posterior_means", []),
-                     dtype=float).reshape(-1, 2)
-    true_xy, encountered, errors, errors_mean = [], [], [], []
-    for j in scenario.jammers:
-        p = np.asarray(j.position, dtype=float)
-        true_xy.append(p)
-        d_path = np.hypot(*(traj - p).T) if len(traj) else np.array([np.inf])
-        encountered.append(bool(d_path.min() <= j.radius_m))
-        if len(est):
-            # the estimate matched to this jammer is the nearest theta*; its
-            # tracker's posterior mean (MMSE) is scored beside it
-            k = int(np.argmin(np.hypot(*(est - p).T)))
-            errors.append(float(np.hypot(*(est[k] - p))))
-            errors_mean.append(float(np.hypot(*(means[k] - p))) if k < len(means) else math.nan)
-        else:
-            errors.append(math.nan)
-            errors_mean.append(math.nan)
-    enc_err = np.array([e for e, hit in zip(errors, encountered, strict=True) if hit])
-    true_xy = np.asarray(true_xy, dtype=float).reshape(-1, 2)
-    q = (record.extra or {}).get("qlearning", {})
-    training = [float(v) for v in q.get("training_interference_w", [])]
-    # Only in-situ training flies through the real jammers: its cost of learning.
-    learning = (
-        (sum(training) + record.total_interference_w) / (len(training) + 1)
-        if q.get("training") == "in_situ" else math.nan
-    )
-    if task["policy"] == "bai" and enc_err.size:
-        loc_rmse = float(np.sqrt(np.mean(enc_err**2))) if np.isfinite(enc_err).all() else math.inf
-    else:
-        loc_rmse = math.nan
-    return {
-        "point": task["point"],
-        "sweep": task["sweep"],
-        "x": task["x"],
-        "seed_index": task["seed_index"],
-        "scenario": record.scenario,
-        "scenario_seed": int(scenario.seed),
-        "regions": len(scenario.targets),
-        "jammers": len(scenario.jammers),
-        "policy": task["policy"],
-        "complete": bool(record.complete),
-        "visited": len(record.visited),
-        "missed": len(record.missed),
-        "total_interference_w": float(record.total_interference_w),
-        "jammed_steps": int(record.jammed_steps),
-        "path_length_m": float(record.path_length_m),
-        "completion_time_s": float(record.completion_time_s),
-        "wall_time_s": float(record.wall_time_s),
-        "dropped_observations": int(record.dropped_observations),
-        "detections": len(record.detections),
-        "n_estimates": len(record.jammer_estimates),
-        "n_encountered": int(sum(encountered)),
-        "loc_rmse_m": loc_rmse,
-        "jammer_true_x": true_xy[:, 0].tolist(),
-        "jammer_true_y": true_xy[:, 1].tolist(),
-        "jammer_encountered": encountered,
-        "jammer_error_m": errors,
-        "jammer_error_mean_m": errors_mean,
-        "estimate_x": est[:, 0].tolist(),
-        "estimate_y": est[:, 1].tolist(),
-        "training_episodes": len(training),
-        "learning_interference_w": float(learning),
-    }
-
-
-def result_schema():
-    """Return the pyarrow schema of ``results.parquet``."""
-    import pyarrow as pa
-
-    f64, i64, s = pa.float64(), pa.int64(), pa.string()
-    return pa.schema([
-        ("point", s), ("sweep", s), ("x", f64), ("seed_index", i64), ("scenario", s),
-        ("scenario_seed", i64), ("regions", i64), ("jammers", i64), ("policy", s),
-        ("complete", pa.bool_()), ("visited", i64), ("missed", i64),
-        ("total_interference_w", f64), ("jammed_steps", i64), ("path_length_m", f64),
-        ("completion_time_s", f64), ("wall_time_s", f64), ("dropped_observations", i64),
-        ("detections", i64), ("n_estimates", i64), ("n_encountered", i64), ("loc_rmse_m", f64),
-        ("jammer_true_x", pa.list_(f64)), ("jammer_true_y", pa.list_(f64)),
-        ("jammer_encountered", pa.list_(pa.bool_())), ("jammer_error_m", pa.list_(f64)),
-        ("jammer_error_mean_m", pa.list_(f64)),
-        ("estimate_x", pa.list_(f64)), ("estimate_y", pa.list_(f64)),
-        ("training_episodes", i64), ("learning_interference_w", f64),
-        ("interference_reduction", f64), ("time_ratio_vs_expert", f64),
-    ])
-
-
-# Per-point metrics: name -> (kind, description). "mean" metrics average a row
-# column with a t interval; the others are pooled over the point's scenarios.
-_POINT_METRICS: dict[str, str] = {
-    "total_interference_w": "mean",
-    "completion_time_s": "mean",
-    "path_length_m": "mean",
-    "jammed_steps": "mean",
-    "complete": "mean",
-    "detections": "mean",
-    "n_estimates": "mean",
-    "n_encountered": "mean",
-    "wall_time_s": "mean",
-    "learning_interference_w": "mean",
-    "time_ratio_vs_expert": "mean",
-    "interference_reduction_pooled": "pooled",
-    "interference_ratio_vs_qlearning": "pooled",
-    "interference_ratio_vs_qlearning_insitu": "pooled",
-    "interference_ratio_vs_qlearning_insitu_learning": "pooled",
-    "loc_rmse_m": "pooled",
-    "loc_rmse_posterior_mean_m": "pooled",
-}
 
 
 # ------------------------------------------------------------------ evaluate
@@ -699,27 +318,7 @@ def evaluate(
     if not isinstance(suite, Suite):
         suite = load_suite(suite)
     root = Path(out_dir)
-    model_sha = None
-    seeding = "no model: training seeds not checked"
-    if "bai" in suite.policies and model_dir is None:
-        raise EvaluationError(
-            "--model: required, the suite flies 'bai' (a bundle from `gdbn train`)"
-        )
-    if model_dir is not None:
-        from gdbn.bundle import BundleError, sha256_file
-        from gdbn.models.world import WorldModel
-
-        model_dir = Path(model_dir).resolve()
-        try:
-            world = WorldModel.load(model_dir)
-        except BundleError as exc:
-            raise EvaluationError(f"--model: {exc}") from None
-        model_sha = sha256_file(model_dir / "manifest.json")
-        train_seeds, seeding = _training_seeds(world.training_)
-        _WORLD_CACHE.clear()
-        _WORLD_CACHE[str(model_dir)] = world
-    else:
-        train_seeds = set()
+    model_dir, model_sha, train_seeds, seeding = _load_model(suite, model_dir)
     tasks = plan_tasks(suite)
     overlap = sorted({t["scenario_seed"] for t in tasks if t["scenario_seed"] in train_seeds})
     if overlap:
@@ -727,6 +326,54 @@ def evaluate(
             f"suite: scenario seed(s) {overlap[:5]} are seeds of the model's training missions; "
             "evaluation seeds must be disjoint from training (change seed_base or seeds)"
         )
+    state = _start_state(root, suite, model_dir, model_sha, seeding)
+    rows, todo = _pending(root, suite, tasks, model_dir)
+    retried = deaths = 0
+    if todo:
+        retried, deaths = _fly_all(root, suite, todo, rows, executor=executor, workers=workers,
+                                   scheduler=scheduler, progress=progress, retries=retries)
+    checks = _write_results(root, suite, [rows[t["id"]] for t in tasks], seeding, figures)
+    elapsed = time.perf_counter() - t0
+    state.update(status="complete", flights=len(tasks), flown=len(todo),
+                 skipped=len(tasks) - len(todo), retried=retried, worker_deaths=deaths,
+                 seconds=round(elapsed, 2))
+    from gdbn.inference.records import library_versions
+
+    state["versions"] = library_versions()
+    _write_json(root / "evaluation.json", state)
+    return EvaluationReport(root, len(tasks), len(todo), len(tasks) - len(todo), retried,
+                            deaths, elapsed, checks)
+
+
+def _load_model(
+    suite: Suite, model_dir: str | os.PathLike[str] | None
+) -> tuple[Path | None, str | None, set[int], str]:
+    """Load the world model (cached for the flights); return its path, sha, training seeds, note."""
+    if "bai" in suite.policies and model_dir is None:
+        raise EvaluationError(
+            "--model: required, the suite flies 'bai' (a bundle from `gdbn train`)"
+        )
+    if model_dir is None:
+        return None, None, set(), "no model: training seeds not checked"
+    from gdbn.bundle import BundleError, sha256_file
+    from gdbn.models.world import WorldModel
+
+    model_dir = Path(model_dir).resolve()
+    try:
+        world = WorldModel.load(model_dir)
+    except BundleError as exc:
+        raise EvaluationError(f"--model: {exc}") from None
+    model_sha = sha256_file(model_dir / "manifest.json")
+    train_seeds, seeding = _training_seeds(world.training_)
+    _WORLD_CACHE.clear()
+    _WORLD_CACHE[str(model_dir)] = world
+    return model_dir, model_sha, train_seeds, seeding
+
+
+def _start_state(
+    root: Path, suite: Suite, model_dir: Path | None, model_sha: str | None, seeding: str
+) -> dict[str, Any]:
+    """Check the output directory against this configuration and mark the evaluation running."""
     import gdbn
 
     config = {
@@ -746,7 +393,13 @@ def evaluate(
         "status": "running",
     }
     _write_json(root / "evaluation.json", state)
+    return state
 
+
+def _pending(
+    root: Path, suite: Suite, tasks: list[dict[str, Any]], model_dir: Path | None
+) -> tuple[dict[str, dict[str, Any]], list[dict[str, Any]]]:
+    """Return the rows already on disk (by flight id) and the flights still to fly, slow first."""
     rows: dict[str, dict[str, Any]] = {}
     todo = []
     episode_id = None
@@ -767,38 +420,50 @@ def evaluate(
     if rows:
         log.info("evaluate: %d of %d flights already on disk", len(rows), len(tasks))
     todo.sort(key=lambda t: -_COST[t["policy"]] * (1 + (t["regions"] or 10) / 10))
-    retried = deaths = 0
-    if todo:
-        from gdbn.executors import ExecutorFactory, run_tasks
+    return rows, todo
 
-        def on_result(tid: int, result: dict[str, Any]) -> None:
-            task = todo[tid]
-            if "record" in result:
-                _write_json(_episode_path(root), result["record"])
-            path = _part_path(root, task)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            _write_json(path, result["row"])
-            rows[task["id"]] = result["row"]
 
-        own = executor is None
+def _fly_all(
+    root: Path, suite: Suite, todo: list[dict[str, Any]], rows: dict[str, dict[str, Any]], *,
+    executor: Executor | Callable[[], Executor] | None, workers: int | None,
+    scheduler: str | None, progress: bool | None, retries: int,
+) -> tuple[int, int]:
+    """Fly ``todo``, writing each row as it lands (into ``rows`` too); return (retried, deaths)."""
+    from gdbn.executors import ExecutorFactory, run_tasks
+
+    def on_result(tid: int, result: dict[str, Any]) -> None:
+        task = todo[tid]
+        if "record" in result:
+            _write_json(_episode_path(root), result["record"])
+        path = _part_path(root, task)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        _write_json(path, result["row"])
+        rows[task["id"]] = result["row"]
+
+    own = executor is None
+    if own:
+        executor = ExecutorFactory(workers, scheduler, preload=("gdbn.inference.evaluation",))
+    try:
+        report = run_tasks(executor, _fly_task, todo, desc=f"evaluate {suite.name}",
+                           unit="flight", progress=progress, retries=retries,
+                           on_result=on_result)
+    finally:
         if own:
-            executor = ExecutorFactory(workers, scheduler, preload=("gdbn.inference.evaluation",))
-        try:
-            report = run_tasks(executor, _fly_task, todo, desc=f"evaluate {suite.name}",
-                               unit="flight", progress=progress, retries=retries,
-                               on_result=on_result)
-        finally:
-            if own:
-                executor.close()
-        retried, deaths = report.retried, report.worker_deaths
-        if retried:
-            log.warning("evaluate: %d worker death(s); %d flight(s) were resubmitted",
-                        deaths, retried)
-    ordered = [rows[t["id"]] for t in tasks]
+            executor.close()
+    if report.retried:
+        log.warning("evaluate: %d worker death(s); %d flight(s) were resubmitted",
+                    report.worker_deaths, report.retried)
+    return report.retried, report.worker_deaths
+
+
+def _write_results(
+    root: Path, suite: Suite, ordered: list[dict[str, Any]], seeding: str, figures: bool
+) -> list[dict[str, Any]]:
+    """Write results.parquet, the summaries and the figures; return the checks."""
     table = _add_ratios(ordered)
     _write_parquet(root / "results.parquet", table)
     summary = summarise(table, suite)
-    _write_summary_csv(root / "summary.csv", summary["rows"])
+    atomic_write_text(root / "summary.csv", summary_csv(summary["rows"]))
     checks = summary["checks"]
     _write_json(root / "summary.json", {
         "suite": suite.name, "description": suite.description, "seeding": seeding,
@@ -810,16 +475,7 @@ def evaluate(
         from gdbn.inference import evaluation_plots
 
         evaluation_plots.draw_all(root, table, summary["rows"], suite)
-    elapsed = time.perf_counter() - t0
-    state.update(status="complete", flights=len(tasks), flown=len(todo),
-                 skipped=len(tasks) - len(todo), retried=retried, worker_deaths=deaths,
-                 seconds=round(elapsed, 2))
-    from gdbn.inference.records import library_versions
-
-    state["versions"] = library_versions()
-    _write_json(root / "evaluation.json", state)
-    return EvaluationReport(root, len(tasks), len(todo), len(tasks) - len(todo), retried,
-                            deaths, elapsed, checks)
+    return checks
 
 
 def _episode_path(root: Path) -> Path:
@@ -829,235 +485,3 @@ def _episode_path(root: Path) -> Path:
 def _write_json(path: Path, obj: Any) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(path, json.dumps(obj, indent=1, allow_nan=True) + "\n")
-
-
-def _add_ratios(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Add interference reduction vs unaware and completion time vs expert per scenario."""
-    by_key = {(r["point"], r["seed_index"], r["policy"]): r for r in rows}
-    out = []
-    for r in rows:
-        ref = by_key.get((r["point"], r["seed_index"], REFERENCE_POLICY))
-        exp = by_key.get((r["point"], r["seed_index"], "expert"))
-        red = math.nan
-        if ref is not None and ref["total_interference_w"] > 0:
-            red = 1.0 - r["total_interference_w"] / ref["total_interference_w"]
-        ratio = math.nan
-        if exp is not None and exp["completion_time_s"] > 0:
-            ratio = r["completion_time_s"] / exp["completion_time_s"]
-        out.append({**r, "interference_reduction": red, "time_ratio_vs_expert": ratio})
-    return out
-
-
-def _write_parquet(path: Path, rows: list[dict[str, Any]]) -> None:
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    schema = result_schema()
-    table = pa.Table.from_pylist(rows, schema=schema)
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        pq.write_table(table, tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
-# ------------------------------------------------------------------ summary
-
-
-def _t_interval(values: np.ndarray) -> tuple[float, float, float]:
-    from scipy import stats
-
-    v = values[np.isfinite(values)]
-    if v.size == 0:
-        return math.nan, math.nan, math.nan
-    mean = float(v.mean())
-    if v.size == 1:
-        return mean, math.nan, math.nan
-    half = float(stats.t.ppf(0.975, v.size - 1) * v.std(ddof=1) / math.sqrt(v.size))
-    return mean, mean - half, mean + half
-
-
-def _bootstrap(
-    stat: Callable[[np.ndarray], float], n: int, seed: int
-) -> tuple[float, float, float]:
-    """Statistic over all n scenarios and a percentile bootstrap 95% interval."""
-    value = stat(np.arange(n))
-    if n < 2 or not math.isfinite(value):
-        return value, math.nan, math.nan
-    rng = np.random.default_rng(seed)
-    draws = np.array([stat(rng.integers(0, n, n)) for _ in range(N_BOOTSTRAP)])
-    draws = draws[np.isfinite(draws)]
-    if draws.size == 0:
-        return value, math.nan, math.nan
-    lo, hi = np.percentile(draws, [2.5, 97.5])
-    return value, float(lo), float(hi)
-
-
-def _ratio_of_sums(a: np.ndarray, b: np.ndarray) -> Callable[[np.ndarray], float]:
-    def stat(idx: np.ndarray) -> float:
-        num, den = a[idx].sum(), b[idx].sum()
-        if den > 0:
-            return float(num / den)
-        return math.inf if num > 0 else math.nan
-
-    return stat
-
-
-def _pooled_rmse(errs: list[np.ndarray]) -> Callable[[np.ndarray], float]:
-    """RMSE over the encountered jammers of the scenarios ``idx`` (inf if one was missed)."""
-    def stat(idx: np.ndarray) -> float:
-        e = np.concatenate([errs[i] for i in idx]) if len(idx) else np.array([])
-        if e.size == 0:
-            return math.nan
-        return float(np.sqrt(np.mean(e**2))) if np.isfinite(e).all() else math.inf
-
-    return stat
-
-
-def summarise(rows: list[dict[str, Any]], suite: Suite) -> dict[str, Any]:
-    """Per point and policy: mean and 95% interval of every metric; the suite's checks."""
-    out, checks = [], []
-    for k, point in enumerate(suite.points):
-        pr = [r for r in rows if r["point"] == point.name]
-        per_policy = {p: [r for r in pr if r["policy"] == p] for p in suite.flown_policies()}
-        seeds = sorted({r["seed_index"] for r in pr})
-        ref = per_policy[REFERENCE_POLICY]
-        head = {"sweep": point.sweep, "point": point.name, "x": pr[0]["x"],
-                "regions": pr[0]["regions"], "jammers": pr[0]["jammers"]}
-        for p, prs in per_policy.items():
-            if [r["seed_index"] for r in prs] != seeds:
-                raise RuntimeError(f"point {point.name}: policy {p} misses scenarios")
-            metrics: dict[str, tuple[float, float, float]] = {}
-            for m, kind in _POINT_METRICS.items():
-                if kind != "mean":
-                    continue
-                values = np.array([float(r[m]) for r in prs])
-                if np.isnan(values).all():
-                    continue
-                metrics[m] = _t_interval(values)
-            seed = 1000 * k + POLICIES.index(p)
-            i_p = np.array([r["total_interference_w"] for r in prs])
-            if p != REFERENCE_POLICY:
-                i_ref = np.array([r["total_interference_w"] for r in ref])
-                s = _bootstrap(_ratio_of_sums(i_p, i_ref), len(prs), seed)
-                metrics["interference_reduction_pooled"] = (
-                    1 - s[0], 1 - s[2] if math.isfinite(s[2]) else math.nan,
-                    1 - s[1] if math.isfinite(s[1]) else math.nan)
-            for j, q in enumerate(Q_POLICIES):
-                if p in Q_POLICIES or q not in per_policy:
-                    continue
-                qr = per_policy[q]
-                i_q = np.array([r["total_interference_w"] for r in qr])
-                metrics[f"interference_ratio_vs_{q}"] = _bootstrap(
-                    _ratio_of_sums(i_p, i_q), len(prs), seed + 7 + 10 * j)
-                i_ql = np.array([r["learning_interference_w"] for r in qr])
-                if np.isfinite(i_ql).all():
-                    metrics[f"interference_ratio_vs_{q}_learning"] = _bootstrap(
-                        _ratio_of_sums(i_p, i_ql), len(prs), seed + 11 + 10 * j)
-            if p == "bai":
-                for metric, column, offset in (("loc_rmse_m", "jammer_error_m", 13),
-                                               ("loc_rmse_posterior_mean_m",
-                                                "jammer_error_mean_m", 17)):
-                    errs = [np.array([e for e, hit in zip(r[column], r["jammer_encountered"],
-                                                          strict=True) if hit], dtype=float)
-                            for r in prs]
-                    if sum(e.size for e in errs):
-                        metrics[metric] = _bootstrap(_pooled_rmse(errs), len(prs),
-                                                     seed + offset)
-            for m, (mean, lo, hi) in metrics.items():
-                out.append({**head, "policy": p, "metric": m, "n": len(prs),
-                            "mean": mean, "ci_low": lo, "ci_high": hi})
-        for c in suite.checks:
-            hit = [o for o in out if o["point"] == point.name and o["policy"] == c.policy
-                   and o["metric"] == c.metric]
-            if not hit:
-                continue
-            value = hit[0]["mean"]
-            passed = bool(math.isfinite(value) and (value <= c.value if c.op == "<="
-                                                    else value >= c.value))
-            checks.append({"point": point.name, "policy": c.policy, "metric": c.metric,
-                           "op": c.op, "target": c.value, "value": value, "passed": passed,
-                           "label": c.label, "kind": "target" if c.target else "requirement"})
-    return {"rows": out, "checks": checks}
-
-
-SUMMARY_COLUMNS = ("sweep", "point", "x", "regions", "jammers", "policy", "metric", "n",
-                   "mean", "ci_low", "ci_high")
-
-
-def _write_summary_csv(path: Path, rows: list[dict[str, Any]]) -> None:
-    import csv
-    import io
-
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=list(SUMMARY_COLUMNS), lineterminator="\n")
-    writer.writeheader()
-    for r in rows:
-        writer.writerow({k: (repr(v) if isinstance(v, float) else v)
-                         for k, v in r.items() if k in SUMMARY_COLUMNS})
-    atomic_write_text(path, buf.getvalue())
-
-
-# (column title, policy, metric, format) of summary.md
-_MD_COLUMNS = (
-    ("I expert (W)", "expert", "total_interference_w", ".1e"),
-    ("I bai (W)", "bai", "total_interference_w", ".2e"),
-    ("I Q (W)", "qlearning", "total_interference_w", ".2e"),
-    ("I Q in situ, final (W)", "qlearning_insitu", "total_interference_w", ".2e"),
-    ("I Q in situ, learning (W)", "qlearning_insitu", "learning_interference_w", ".2e"),
-    ("I unaware (W)", "unaware", "total_interference_w", ".2e"),
-    ("reduction bai", "bai", "interference_reduction_pooled", ".3f"),
-    ("bai / Q", "bai", "interference_ratio_vs_qlearning", ".3f"),
-    ("bai / Q in situ, final", "bai", "interference_ratio_vs_qlearning_insitu", ".3f"),
-    ("bai / Q in situ, learning", "bai", "interference_ratio_vs_qlearning_insitu_learning",
-     ".3f"),
-    ("T bai / expert", "bai", "time_ratio_vs_expert", ".3f"),
-    ("T Q / expert", "qlearning", "time_ratio_vs_expert", ".3f"),
-    ("RMSE theta* (m)", "bai", "loc_rmse_m", ".1f"),
-    ("RMSE mean (m)", "bai", "loc_rmse_posterior_mean_m", ".1f"),
-    ("Q complete", "qlearning", "complete", ".2f"),
-    ("Q in situ complete", "qlearning_insitu", "complete", ".2f"),
-)
-
-
-def summary_markdown(summary_rows: list[dict[str, Any]], checks: list[dict[str, Any]],
-                     suite: Suite) -> str:
-    """Return a Markdown table of the per-point means.
-
-    Values that miss a requirement check are bold; values that miss only a
-    target check are marked with a dagger.
-    """
-    policies = set(suite.flown_policies())
-    columns = [c for c in _MD_COLUMNS if c[1] in policies]
-    failed = {(c["point"], c["policy"], c["metric"]) for c in checks
-              if not c["passed"] and c.get("kind") != "target"}
-    missed_target = {(c["point"], c["policy"], c["metric"]) for c in checks
-                     if not c["passed"] and c.get("kind") == "target"}
-    value = {(r["point"], r["policy"], r["metric"]): r["mean"] for r in summary_rows}
-    head = ["point", "N", "J", *[c[0] for c in columns]]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for point in suite.points:
-        first = next(r for r in summary_rows if r["point"] == point.name)
-        cells = [point.name, str(first["regions"]), str(first["jammers"])]
-        for _, policy, metric, fmt in columns:
-            v = value.get((point.name, policy, metric))
-            text = "—" if v is None or math.isnan(v) else format(v, fmt)
-            if (point.name, policy, metric) in failed:
-                text = f"**{text}**"
-            elif (point.name, policy, metric) in missed_target:
-                text = f"{text} †"
-            cells.append(text)
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
-
-
-def format_checks(checks: Sequence[dict[str, Any]]) -> str:
-    """Return one line per check: point, claim, measured value, PASS/MISS."""
-    lines = []
-    for c in checks:
-        kind = " (target)" if c.get("kind") == "target" else ""
-        lines.append(f"{c['point']:>6}  {c['policy']:>9} {c['metric']} {c['op']} {c['target']:g}"
-                     f"{kind}: {c['value']:.4g}  {'PASS' if c['passed'] else 'MISS'}")
-    return "\n".join(lines)

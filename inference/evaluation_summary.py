@@ -1,0 +1,228 @@
+"""Summary statistics of an evaluation: intervals, the suite's checks, CSV and Markdown.
+
+This module owns what ``summary.csv``, ``summary.md`` and ``summary.json``
+say: per point, policy and metric the mean and a 95% interval (Student t for
+per-scenario means, a seeded percentile bootstrap over scenarios for pooled
+ratios and RMSE), each check of the suite with its measured value, and the
+text of the CSV and Markdown tables (written by
+:mod:`gdbn.inference.evaluation`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from gdbn.inference.evaluation_suite import (
+    _POINT_METRICS,
+    POLICIES,
+    Q_POLICIES,
+    REFERENCE_POLICY,
+    Suite,
+)
+
+__all__ = ["SUMMARY_COLUMNS", "format_checks", "summarise", "summary_markdown"]
+
+N_BOOTSTRAP = 2000
+
+
+
+def _t_interval(values: np.ndarray) -> tuple[float, float, float]:
+    from scipy import stats
+
+    v = values[np.isfinite(values)]
+    if v.size == 0:
+        return math.nan, math.nan, math.nan
+    mean = float(v.mean())
+    if v.size == 1:
+        return mean, math.nan, math.nan
+    half = float(stats.t.ppf(0.975, v.size - 1) * v.std(ddof=1) / math.sqrt(v.size))
+    return mean, mean - half, mean + half
+
+
+def _bootstrap(
+    stat: Callable[[np.ndarray], float], n: int, seed: int
+) -> tuple[float, float, float]:
+    """Statistic over all n scenarios and a percentile bootstrap 95% interval."""
+    value = stat(np.arange(n))
+    if n < 2 or not math.isfinite(value):
+        return value, math.nan, math.nan
+    rng = np.random.default_rng(seed)
+    draws = np.array([stat(rng.integers(0, n, n)) for _ in range(N_BOOTSTRAP)])
+    draws = draws[np.isfinite(draws)]
+    if draws.size == 0:
+        return value, math.nan, math.nan
+    lo, hi = np.percentile(draws, [2.5, 97.5])
+    return value, float(lo), float(hi)
+
+
+def _ratio_of_sums(a: np.ndarray, b: np.ndarray) -> Callable[[np.ndarray], float]:
+    def stat(idx: np.ndarray) -> float:
+        num, den = a[idx].sum(), b[idx].sum()
+        if den > 0:
+            return float(num / den)
+        return math.inf if num > 0 else math.nan
+
+    return stat
+
+
+def _pooled_rmse(errs: list[np.ndarray]) -> Callable[[np.ndarray], float]:
+    """RMSE over the encountered jammers of the scenarios ``idx`` (inf if one was missed)."""
+    def stat(idx: np.ndarray) -> float:
+        e = np.concatenate([errs[i] for i in idx]) if len(idx) else np.array([])
+        if e.size == 0:
+            return math.nan
+        return float(np.sqrt(np.mean(e**2))) if np.isfinite(e).all() else math.inf
+
+    return stat
+
+
+def summarise(rows: list[dict[str, Any]], suite: Suite) -> dict[str, Any]:
+    """Per point and policy: mean and 95% interval of every metric; the suite's checks."""
+    out, checks = [], []
+    for k, point in enumerate(suite.points):
+        pr = [r for r in rows if r["point"] == point.name]
+        per_policy = {p: [r for r in pr if r["policy"] == p] for p in suite.flown_policies()}
+        seeds = sorted({r["seed_index"] for r in pr})
+        ref = per_policy[REFERENCE_POLICY]
+        head = {"sweep": point.sweep, "point": point.name, "x": pr[0]["x"],
+                "regions": pr[0]["regions"], "jammers": pr[0]["jammers"]}
+        for p, prs in per_policy.items():
+            if [r["seed_index"] for r in prs] != seeds:
+                raise RuntimeError(f"point {point.name}: policy {p} misses scenarios")
+            metrics: dict[str, tuple[float, float, float]] = {}
+            for m, kind in _POINT_METRICS.items():
+                if kind != "mean":
+                    continue
+                values = np.array([float(r[m]) for r in prs])
+                if np.isnan(values).all():
+                    continue
+                metrics[m] = _t_interval(values)
+            seed = 1000 * k + POLICIES.index(p)
+            i_p = np.array([r["total_interference_w"] for r in prs])
+            if p != REFERENCE_POLICY:
+                i_ref = np.array([r["total_interference_w"] for r in ref])
+                s = _bootstrap(_ratio_of_sums(i_p, i_ref), len(prs), seed)
+                metrics["interference_reduction_pooled"] = (
+                    1 - s[0], 1 - s[2] if math.isfinite(s[2]) else math.nan,
+                    1 - s[1] if math.isfinite(s[1]) else math.nan)
+            for j, q in enumerate(Q_POLICIES):
+                if p in Q_POLICIES or q not in per_policy:
+                    continue
+                qr = per_policy[q]
+                i_q = np.array([r["total_interference_w"] for r in qr])
+                metrics[f"interference_ratio_vs_{q}"] = _bootstrap(
+                    _ratio_of_sums(i_p, i_q), len(prs), seed + 7 + 10 * j)
+                i_ql = np.array([r["learning_interference_w"] for r in qr])
+                if np.isfinite(i_ql).all():
+                    metrics[f"interference_ratio_vs_{q}_learning"] = _bootstrap(
+                        _ratio_of_sums(i_p, i_ql), len(prs), seed + 11 + 10 * j)
+            if p == "bai":
+                for metric, column, offset in (("loc_rmse_m", "jammer_error_m", 13),
+                                               ("loc_rmse_posterior_mean_m",
+                                                "jammer_error_mean_m", 17)):
+                    errs = [np.array([e for e, hit in zip(r[column], r["jammer_encountered"],
+                                                          strict=True) if hit], dtype=float)
+                            for r in prs]
+                    if sum(e.size for e in errs):
+                        metrics[metric] = _bootstrap(_pooled_rmse(errs), len(prs),
+                                                     seed + offset)
+            for m, (mean, lo, hi) in metrics.items():
+                out.append({**head, "policy": p, "metric": m, "n": len(prs),
+                            "mean": mean, "ci_low": lo, "ci_high": hi})
+        for c in suite.checks:
+            hit = [o for o in out if o["point"] == point.name and o["policy"] == c.policy
+                   and o["metric"] == c.metric]
+            if not hit:
+                continue
+            value = hit[0]["mean"]
+            passed = bool(math.isfinite(value) and (value <= c.value if c.op == "<="
+                                                    else value >= c.value))
+            checks.append({"point": point.name, "policy": c.policy, "metric": c.metric,
+                           "op": c.op, "target": c.value, "value": value, "passed": passed,
+                           "label": c.label, "kind": "target" if c.target else "requirement"})
+    return {"rows": out, "checks": checks}
+
+
+SUMMARY_COLUMNS = ("sweep", "point", "x", "regions", "jammers", "policy", "metric", "n",
+                   "mean", "ci_low", "ci_high")
+
+
+def summary_csv(rows: list[dict[str, Any]]) -> str:
+    """Return the text of ``summary.csv`` (floats written exactly, as ``repr``)."""
+    import csv
+    import io
+
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(SUMMARY_COLUMNS), lineterminator="\n")
+    writer.writeheader()
+    for r in rows:
+        writer.writerow({k: (repr(v) if isinstance(v, float) else v)
+                         for k, v in r.items() if k in SUMMARY_COLUMNS})
+    return buf.getvalue()
+
+
+# (column title, policy, metric, format) of summary.md
+_MD_COLUMNS = (
+    ("I expert (W)", "expert", "total_interference_w", ".1e"),
+    ("I bai (W)", "bai", "total_interference_w", ".2e"),
+    ("I Q (W)", "qlearning", "total_interference_w", ".2e"),
+    ("I Q in situ, final (W)", "qlearning_insitu", "total_interference_w", ".2e"),
+    ("I Q in situ, learning (W)", "qlearning_insitu", "learning_interference_w", ".2e"),
+    ("I unaware (W)", "unaware", "total_interference_w", ".2e"),
+    ("reduction bai", "bai", "interference_reduction_pooled", ".3f"),
+    ("bai / Q", "bai", "interference_ratio_vs_qlearning", ".3f"),
+    ("bai / Q in situ, final", "bai", "interference_ratio_vs_qlearning_insitu", ".3f"),
+    ("bai / Q in situ, learning", "bai", "interference_ratio_vs_qlearning_insitu_learning",
+     ".3f"),
+    ("T bai / expert", "bai", "time_ratio_vs_expert", ".3f"),
+    ("T Q / expert", "qlearning", "time_ratio_vs_expert", ".3f"),
+    ("RMSE theta* (m)", "bai", "loc_rmse_m", ".1f"),
+    ("RMSE mean (m)", "bai", "loc_rmse_posterior_mean_m", ".1f"),
+    ("Q complete", "qlearning", "complete", ".2f"),
+    ("Q in situ complete", "qlearning_insitu", "complete", ".2f"),
+)
+
+
+def summary_markdown(summary_rows: list[dict[str, Any]], checks: list[dict[str, Any]],
+                     suite: Suite) -> str:
+    """Return a Markdown table of the per-point means.
+
+    Values that miss a requirement check are bold; values that miss only a
+    target check are marked with a dagger.
+    """
+    policies = set(suite.flown_policies())
+    columns = [c for c in _MD_COLUMNS if c[1] in policies]
+    failed = {(c["point"], c["policy"], c["metric"]) for c in checks
+              if not c["passed"] and c.get("kind") != "target"}
+    missed_target = {(c["point"], c["policy"], c["metric"]) for c in checks
+                     if not c["passed"] and c.get("kind") == "target"}
+    value = {(r["point"], r["policy"], r["metric"]): r["mean"] for r in summary_rows}
+    head = ["point", "N", "J", *[c[0] for c in columns]]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for point in suite.points:
+        first = next(r for r in summary_rows if r["point"] == point.name)
+        cells = [point.name, str(first["regions"]), str(first["jammers"])]
+        for _, policy, metric, fmt in columns:
+            v = value.get((point.name, policy, metric))
+            text = "—" if v is None or math.isnan(v) else format(v, fmt)
+            if (point.name, policy, metric) in failed:
+                text = f"**{text}**"
+            elif (point.name, policy, metric) in missed_target:
+                text = f"{text} †"
+            cells.append(text)
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def format_checks(checks: Sequence[dict[str, Any]]) -> str:
+    """Return one line per check: point, claim, measured value, PASS/MISS."""
+    lines = []
+    for c in checks:
+        kind = " (target)" if c.get("kind") == "target" else ""
+        lines.append(f"{c['point']:>6}  {c['policy']:>9} {c['metric']} {c['op']} {c['target']:g}"
+                     f"{kind}: {c['value']:.4g}  {'PASS' if c['passed'] else 'MISS'}")
+    return "\n".join(lines)
