@@ -441,6 +441,21 @@ def demo(
     }
     runs["bai"].save(out / "RUN.json")
     plot_run(runs["bai"], sc, out / "RUN.png")
+    _echo_demo_runs(runs, sc)
+    typer.echo(f"wrote {out / 'RUN.json'} and {out / 'RUN.png'}")
+    typer.echo(f"demo finished in {time.perf_counter() - t0:.1f} s")
+
+
+def _echo_demo_runs(runs: dict, sc: object) -> None:
+    """Print the demo's per-policy metrics and the agent's jammer estimates (JSON lines).
+
+    Parameters
+    ----------
+    runs : dict of str to RunRecord
+        The flights of ``bai``, ``expert`` and ``unaware``.
+    sc : Scenario
+        The mission flown (its true jammers score the estimates).
+    """
     unaware_i = runs["unaware"].total_interference_w
     for name, rec in runs.items():
         line = {
@@ -467,8 +482,6 @@ def demo(
         f"distance of each true jammer to its nearest estimate (m): "
         f"{[round(e, 1) for e in errors]}"
     )
-    typer.echo(f"wrote {out / 'RUN.json'} and {out / 'RUN.png'}")
-    typer.echo(f"demo finished in {time.perf_counter() - t0:.1f} s")
 
 
 def main() -> None:

@@ -1,0 +1,23 @@
+"""Online inference over a fitted world model: the agents, their baselines and evaluation.
+
+This package owns everything that flies a mission or scores flights:
+
+- the active-inference agent, :mod:`gdbn.inference.agent` (the estimator),
+  with its flight in :mod:`~gdbn.inference.agent_flight` (the loop),
+  :mod:`~gdbn.inference.agent_legs` (leg planning),
+  :mod:`~gdbn.inference.agent_pricing` (the price of detours) and
+  :mod:`~gdbn.inference.agent_geometry`;
+- jammer localisation and posterior diagnostics
+  (:mod:`~gdbn.inference.localisation`, :mod:`~gdbn.inference.diagnostics`);
+- the baselines: :mod:`~gdbn.inference.baselines` (expert, jammer-unaware)
+  and the Q-learning agent, :mod:`gdbn.inference.qlearning` (the estimator)
+  with :mod:`~gdbn.inference.qlearning_env` (the mission model),
+  :mod:`~gdbn.inference.qlearning_episode` (the learner) and
+  :mod:`~gdbn.inference.qlearning_tuning`;
+- run records (:mod:`~gdbn.inference.records`) and their plots;
+- evaluation suites, :mod:`gdbn.inference.evaluation` (running them), with
+  :mod:`~gdbn.inference.evaluation_suite`, :mod:`~gdbn.inference.evaluation_results`,
+  :mod:`~gdbn.inference.evaluation_summary` and :mod:`~gdbn.inference.evaluation_plots`.
+
+Nothing is imported here, so importing one module does not load torch-heavy others.
+"""
