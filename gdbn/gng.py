@@ -16,6 +16,12 @@ exactly; one node is inserted per ``lambda_`` presented samples. A final
 Lloyd (k-means) refinement on the training data makes the letters the
 Voronoi cells of their nodes, so that ``means_`` and ``nodes_`` agree.
 
+The learner is a scikit-learn estimator (a clusterer whose ``transform`` gives
+the distances to the nodes), its learned topology is published as a
+:class:`networkx.Graph` (``graph_``) for users to look at, and it has a state
+dict in the convention of :mod:`gdbn.state` (``docs/design.md``, "State
+dicts").
+
 References
 ----------
 B. Fritzke, "A growing neural gas network learns topologies", NIPS 1995.
@@ -30,21 +36,28 @@ import math
 import numbers
 from typing import Any
 
+import networkx as nx
 import numpy as np
+import torch
+from sklearn.base import (
+    BaseEstimator,
+    ClassNamePrefixFeaturesOutMixin,
+    ClusterMixin,
+    TransformerMixin,
+)
 
 from gdbn._checks import (
     NotFittedError,
     check_array_2d,
+    check_estimator_input,
     check_is_fitted,
     check_option,
     check_scalar,
 )
+from gdbn._gng_core import GNGAdaptation
+from gdbn.state import check_arrays, check_config, check_shapes, make_config, to_tensor
 
 __all__ = ["GrowingNeuralGas", "NotFittedError", "letter_statistics"]
-
-# Rows of X assigned per chunk in predict/refinement: bounds the (chunk, n_nodes)
-# distance matrix to a few MB whatever the data size.
-_CHUNK = 65536
 
 
 def letter_statistics(
@@ -116,8 +129,14 @@ def letter_statistics(
     return means, covariances, counts
 
 
-class GrowingNeuralGas:
+class GrowingNeuralGas(
+    ClassNamePrefixFeaturesOutMixin, TransformerMixin, ClusterMixin, GNGAdaptation, BaseEstimator
+):
     """Mini-batch growing neural gas (GNG / GNG-U) vocabulary learner.
+
+    A scikit-learn clusterer and transformer: ``predict`` gives letters,
+    ``transform`` the weighted distances to the nodes; ``get_params`` /
+    ``set_params`` / ``clone`` work and ``__init__`` only stores its arguments.
 
     Parameters
     ----------
@@ -180,6 +199,17 @@ class GrowingNeuralGas:
         Distance weights used.
     n_samples_seen_ : int
         Samples presented to the adaptation so far.
+    n_iter_ : int
+        Passes over the data (the last one possibly partial, see ``max_iter``);
+        ``partial_fit`` adds one per call.
+    labels_ : ndarray of int64 of shape (n_samples,)
+        Letter of each sample of the last ``fit`` (or ``partial_fit`` chunk).
+    graph_ : networkx.Graph
+        The learned topology: node ``k`` has ``mean`` (``means_[k]``),
+        ``position`` (``nodes_[k]``) and ``count``; edge ``(i, j)`` has
+        ``age`` (winner presentations since it was last refreshed).
+    feature_names_in_ : ndarray of str of shape (n_features,)
+        Column names, when ``X`` in ``fit`` was a DataFrame with string names.
 
     References
     ----------
@@ -248,10 +278,12 @@ class GrowingNeuralGas:
         GrowingNeuralGas
             ``self``, fitted.
         """
-        self._validate_params()
-        X = check_array_2d(X, "X")
+        self._check_params()
+        X = check_estimator_input(self, X, reset=True)
         if X.shape[0] < 2:
-            raise ValueError(f"X must have at least 2 samples to fit a GNG; got {X.shape[0]}")
+            raise ValueError(
+                f"X must have at least 2 samples to fit a GNG; got {X.shape[0]} sample"
+            )
         self._rng = np.random.default_rng(self.random_state)
         self._start(X)
         Xw = X * self._scale
@@ -261,10 +293,12 @@ class GrowingNeuralGas:
         else:
             n_epochs = self.n_epochs
         budget = n_epochs * n if self.max_iter is None else min(n_epochs * n, self.max_iter)
+        self.n_iter_ = 0
         while budget > 0:
             order = self._rng.permutation(n)[:budget]
             self._adapt_all(Xw[order])
             budget -= len(order)
+            self.n_iter_ += 1
         for _ in range(self.n_refine):
             self._lloyd(Xw)
         labels = self._nearest(Xw)
@@ -297,17 +331,20 @@ class GrowingNeuralGas:
         GrowingNeuralGas
             ``self``.
         """
-        X = check_array_2d(X, "X")
-        if getattr(self, "_W", None) is None:
-            self._validate_params()
+        first = getattr(self, "_W", None) is None
+        if first:
+            self._check_params()
+        X = check_estimator_input(self, X, reset=first)
+        if first:
             if X.shape[0] < 2:
-                raise ValueError(f"X must have at least 2 samples to start a GNG; got {X.shape[0]}")
+                raise ValueError(
+                    f"X must have at least 2 samples to start a GNG; got {X.shape[0]} sample"
+                )
             self._rng = np.random.default_rng(self.random_state)
             self._start(X)
-        else:
-            self._check_n_features(X)
         Xw = X * self._scale
         self._adapt_all(Xw[self._rng.permutation(X.shape[0])])
+        self.n_iter_ = getattr(self, "n_iter_", 0) + 1
         self._publish(X, self._nearest(Xw))
         return self
 
@@ -325,13 +362,8 @@ class GrowingNeuralGas:
             Letters in ``[0, n_letters_)``.
         """
         check_is_fitted(self, ["nodes_"])
-        X = check_array_2d(X, "X")
-        self._check_n_features(X)
+        X = check_estimator_input(self, X, reset=False)
         return self._nearest(X * self._scale)
-
-    def fit_predict(self, X: Any, y: Any = None) -> np.ndarray:
-        """Fit on ``X`` and return its letters, shape (n_samples,)."""
-        return self.fit(X).predict(X)
 
     def transform(self, X: Any) -> np.ndarray:
         """Weighted Euclidean distance of every sample to every node.
@@ -347,13 +379,130 @@ class GrowingNeuralGas:
             ``sqrt(sum_j w_j (x_j - node_j)**2)``.
         """
         check_is_fitted(self, ["nodes_"])
-        X = check_array_2d(X, "X")
-        self._check_n_features(X)
+        X = check_estimator_input(self, X, reset=False)
         return np.sqrt(self._sqdist(X * self._scale, self._W))
+
+    def state_dict(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+        """Return the fitted graph as tensors and a strict-JSON config (:mod:`gdbn.state`).
+
+        Returns
+        -------
+        arrays : dict of str to Tensor
+            ``nodes`` (K, d), ``feature_weights`` (d,), ``means`` (K, d),
+            ``covariances`` (K, d, d), ``counts`` (K,), and the adaptation
+            state that :meth:`partial_fit` continues from: ``weighted_nodes``
+            (K, d), ``errors``, ``utilities`` (K,) and ``ages`` (K, K; -1
+            where there is no edge).
+        config : dict
+            Kind, schema, params and the fitted scalars (``n_features_in``,
+            ``n_letters``, ``n_samples_seen``, the insertion count and the
+            random generator's state). ``labels_`` (training-data sized) is
+            not stored.
+
+        Raises
+        ------
+        TypeError
+            If a parameter has no JSON form (``random_state`` a Generator).
+        """
+        check_is_fitted(self, ["nodes_"])
+        arrays = {
+            "nodes": self.nodes_,
+            "feature_weights": self.feature_weights_,
+            "means": self.means_,
+            "covariances": self.covariances_,
+            "counts": self.counts_,
+            "weighted_nodes": self._W,
+            "errors": self._E,
+            "utilities": self._U,
+            "ages": self._age,
+        }
+        names = getattr(self, "feature_names_in_", None)
+        fitted = {
+            "n_features_in": self.n_features_in_,
+            "n_letters": self.n_letters_,
+            "n_samples_seen": self.n_samples_seen_,
+            "n_iter": self.n_iter_,
+            "insertion_events": self._insertion_events,
+            "rng_state": self._rng.bit_generator.state,
+            "feature_names_in": None if names is None else list(names),
+        }
+        return {k: to_tensor(v) for k, v in arrays.items()}, make_config(self, fitted)
+
+    @classmethod
+    def from_state_dict(cls, arrays: dict[str, Any], config: dict[str, Any]) -> GrowingNeuralGas:
+        """Rebuild a fitted learner from :meth:`state_dict` output.
+
+        Parameters
+        ----------
+        arrays : dict of str to Tensor
+        config : dict
+
+        Returns
+        -------
+        GrowingNeuralGas
+            Same ``predict`` / ``transform`` bit for bit, and ``partial_fit``
+            continues exactly as the original would.
+
+        Raises
+        ------
+        ValueError
+            If the kind or schema differ, or an array is missing or misshapen.
+        """
+        self = cls(**check_config(config, cls.__name__))
+        self._check_params()
+        f = config["fitted"]
+        K, d = int(f.get("n_letters", -1)), int(f.get("n_features_in", -1))
+        shapes = {
+            "nodes": (K, d),
+            "feature_weights": (d,),
+            "means": (K, d),
+            "covariances": (K, d, d),
+            "counts": (K,),
+            "weighted_nodes": (K, d),
+            "errors": (K,),
+            "utilities": (K,),
+            "ages": (K, K),
+        }
+        t = check_arrays(arrays, shapes, cls.__name__)
+        check_shapes(t, shapes)
+        a = {
+            k: np.array(v.numpy(), dtype=np.int64 if k in ("counts", "ages") else np.float64)
+            for k, v in t.items()
+        }
+        self.n_features_in_ = d
+        if f.get("feature_names_in") is not None:
+            self.feature_names_in_ = np.asarray(f["feature_names_in"], dtype=object)
+        self.feature_weights_ = a["feature_weights"]
+        self._scale = np.sqrt(self.feature_weights_)
+        self._W, self._E, self._U, self._age = (
+            a["weighted_nodes"],
+            a["errors"],
+            a["utilities"],
+            a["ages"],
+        )
+        self.n_samples_seen_, self.n_iter_ = int(f["n_samples_seen"]), int(f["n_iter"])
+        self._insertion_events = int(f["insertion_events"])
+        self._rng = np.random.default_rng()
+        self._rng.bit_generator.state = f["rng_state"]
+        self.nodes_, self.n_letters_ = a["nodes"], K
+        self.edges_ = np.argwhere(np.triu(self._age >= 0, k=1)).astype(np.int64)
+        self.means_, self.covariances_, self.counts_ = a["means"], a["covariances"], a["counts"]
+        self._publish_graph()
+        return self
+
+    def __sklearn_is_fitted__(self) -> bool:
+        # The default rule (any attribute ending in "_") would be fooled by
+        # the parameter lambda_.
+        return getattr(self, "nodes_", None) is not None
+
+    @property
+    def _n_features_out(self) -> int:
+        # Read by ClassNamePrefixFeaturesOutMixin.get_feature_names_out.
+        return self.n_letters_
 
     # ------------------------------------------------------------ internals
 
-    def _validate_params(self) -> None:
+    def _check_params(self) -> None:
         check_scalar(self.max_nodes, "max_nodes", numbers.Integral, low=2)
         check_scalar(self.max_age, "max_age", numbers.Integral, low=1)
         check_scalar(self.lambda_, "lambda_", numbers.Integral, low=1)
@@ -387,14 +536,7 @@ class GrowingNeuralGas:
             )
         return w
 
-    def _check_n_features(self, X: np.ndarray) -> None:
-        if X.shape[1] != self.n_features_in_:
-            raise ValueError(
-                f"X must have {self.n_features_in_} features, as in fit; got {X.shape[1]}"
-            )
-
     def _start(self, X: np.ndarray) -> None:
-        self.n_features_in_ = X.shape[1]
         self.feature_weights_ = self._resolve_weights(X)
         self._scale = np.sqrt(self.feature_weights_)
         first = self._rng.choice(X.shape[0], size=2, replace=False)
@@ -407,120 +549,6 @@ class GrowingNeuralGas:
         self.n_samples_seen_ = 0
         self._insertion_events = 0
 
-    @staticmethod
-    def _sqdist(Xw: np.ndarray, W: np.ndarray) -> np.ndarray:
-        # Expanded form is one matmul; clamp the cancellation error at zero.
-        out = (Xw * Xw).sum(1)[:, None] - 2.0 * Xw @ W.T + (W * W).sum(1)[None, :]
-        return np.maximum(out, 0.0)
-
-    def _nearest(self, Xw: np.ndarray) -> np.ndarray:
-        out = np.empty(Xw.shape[0], dtype=np.int64)
-        for start in range(0, Xw.shape[0], _CHUNK):
-            chunk = Xw[start : start + _CHUNK]
-            out[start : start + _CHUNK] = self._sqdist(chunk, self._W).argmin(axis=1)
-        return out
-
-    def _adapt_all(self, Xw: np.ndarray) -> None:
-        for start in range(0, Xw.shape[0], self.batch_size):
-            self._adapt(Xw[start : start + self.batch_size])
-
-    def _adapt(self, batch: np.ndarray) -> None:
-        W, n_nodes, b = self._W, len(self._W), len(batch)
-        D = self._sqdist(batch, W)
-        two = np.argpartition(D, 1, axis=1)[:, :2]
-        d2 = np.take_along_axis(D, two, axis=1)
-        swap = d2[:, 0] > d2[:, 1]
-        two[swap] = two[swap, ::-1]
-        d2[swap] = d2[swap, ::-1]
-        s1, s2 = two[:, 0], two[:, 1]
-
-        # Error (and utility) of sample i decays for the b-1-i later samples.
-        decay = self.d ** np.arange(b - 1, -1, -1, dtype=np.float64)
-        self._E = self._E * self.d**b + np.bincount(s1, decay * d2[:, 0], n_nodes)
-        if self.utility:
-            self._U = self._U * self.d**b + np.bincount(s1, decay * (d2[:, 1] - d2[:, 0]), n_nodes)
-
-        onehot = (s1[:, None] == np.arange(n_nodes)[None, :]).astype(np.float64)
-        wins = onehot.sum(axis=0)
-        sums = onehot.T @ batch
-        has_edge = self._age >= 0
-        adj = has_edge.astype(np.float64)
-        pulls = adj @ wins
-        pull_sums = adj @ sums
-        with np.errstate(invalid="ignore", divide="ignore"):
-            winner_target = sums / wins[:, None]
-            neighbour_target = pull_sums / pulls[:, None]
-        step_b = 1.0 - (1.0 - self.eps_b) ** wins
-        step_n = 1.0 - (1.0 - self.eps_n) ** pulls
-        delta = np.where(wins[:, None] > 0, step_b[:, None] * (winner_target - W), 0.0)
-        delta += np.where(pulls[:, None] > 0, step_n[:, None] * (neighbour_target - W), 0.0)
-        self._W = W + delta
-
-        # Every win ages all edges of the winner; the (s1, s2) edges are refreshed.
-        age_inc = (wins[:, None] + wins[None, :]).astype(np.int64)
-        self._age = np.where(has_edge, self._age + age_inc, -1)
-        self._age[s1, s2] = 0
-        self._age[s2, s1] = 0
-        self._age[self._age > self.max_age] = -1
-        isolated = (self._age >= 0).sum(axis=1) == 0
-        if isolated.any() and (~isolated).sum() >= 2:
-            self._remove_nodes(isolated)
-
-        self.n_samples_seen_ += b
-        due = self.n_samples_seen_ // self.lambda_ - self._insertion_events
-        for _ in range(due):
-            self._insertion_events += 1
-            if self.utility:
-                self._utility_removal()
-            if len(self._W) < self.max_nodes:
-                self._insert()
-
-    def _insert(self) -> None:
-        q = int(np.argmax(self._E))
-        neighbours = np.flatnonzero(self._age[q] >= 0)
-        if neighbours.size == 0:
-            return
-        f = int(neighbours[np.argmax(self._E[neighbours])])
-        r = len(self._W)
-        self._W = np.vstack([self._W, 0.5 * (self._W[q] + self._W[f])])
-        age = np.full((r + 1, r + 1), -1, dtype=np.int64)
-        age[:r, :r] = self._age
-        age[q, f] = age[f, q] = -1
-        age[q, r] = age[r, q] = 0
-        age[f, r] = age[r, f] = 0
-        self._age = age
-        self._E[q] *= self.alpha
-        self._E[f] *= self.alpha
-        self._E = np.append(self._E, self._E[q])
-        # The new node takes the mean utility of its parents (Fritzke 1997).
-        self._U = np.append(self._U, 0.5 * (self._U[q] + self._U[f]))
-
-    def _utility_removal(self) -> None:
-        if len(self._W) <= 2:
-            return
-        i = int(np.argmin(self._U))
-        if self._E.max() > self.k * self._U[i]:
-            mask = np.zeros(len(self._W), dtype=bool)
-            mask[i] = True
-            self._remove_nodes(mask)
-
-    def _remove_nodes(self, mask: np.ndarray) -> None:
-        keep = ~mask
-        self._W = self._W[keep]
-        self._E = self._E[keep]
-        self._U = self._U[keep]
-        self._age = self._age[np.ix_(keep, keep)]
-
-    def _lloyd(self, Xw: np.ndarray) -> None:
-        labels = self._nearest(Xw)
-        n_nodes = len(self._W)
-        counts = np.bincount(labels, minlength=n_nodes)
-        sums = np.stack(
-            [np.bincount(labels, Xw[:, j], n_nodes) for j in range(Xw.shape[1])], axis=1
-        )
-        moved = counts > 0
-        self._W[moved] = sums[moved] / counts[moved, None]
-
     def _publish(self, X: np.ndarray, labels: np.ndarray) -> None:
         self.nodes_ = self._W / self._scale
         upper = np.triu(self._age >= 0, k=1)
@@ -529,8 +557,18 @@ class GrowingNeuralGas:
         self.means_, self.covariances_, self.counts_ = letter_statistics(
             X, labels, self.n_letters_, self.reg_covar
         )
+        self.labels_ = labels
+        self._publish_graph()
 
-    def __repr__(self) -> str:
-        return (
-            f"{type(self).__name__}(max_nodes={self.max_nodes}, random_state={self.random_state})"
+    def _publish_graph(self) -> None:
+        # Built once per fit for users to look at; the adaptation itself keeps
+        # the dense age matrix because per-sample networkx edits are ~100x slower.
+        graph = nx.Graph()
+        graph.add_nodes_from(
+            (k, {"mean": self.means_[k], "position": self.nodes_[k], "count": int(self.counts_[k])})
+            for k in range(self.n_letters_)
         )
+        graph.add_edges_from(
+            (int(i), int(j), {"age": int(self._age[i, j])}) for i, j in self.edges_
+        )
+        self.graph_ = graph

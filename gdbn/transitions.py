@@ -9,109 +9,45 @@ stays counted as "at least this long"): the hazard ``h_i(tau)`` of leaving
 letter ``i`` after ``tau`` steps grows up to 1 at the longest stay seen in
 training, so a particle that outstays every training example must jump.
 
-All tensor outputs are torch tensors of the table's ``dtype`` (float64 by default).
+Tensor outputs have the table's ``dtype`` (float64 by default). The table is
+a scikit-learn estimator, shows its letter graph as a :class:`networkx.DiGraph`
+(``to_networkx``) and has a state dict (:mod:`gdbn.state`; ``docs/design.md``,
+"State dicts"). Sampling and scoring stay on the probability tensors: they run
+once per step for thousands of particles.
 
 References
 ----------
 Krayani et al., Section III-B (GDBN dictionaries) and eq. (15),
-``pi(l_t) = P(l_t | l_{t-1}, w_k)`` (numbered as in DESIGN.md); the
-time-in-letter matrices follow the Markov jump particle filter literature
-(Baydoun et al. 2018).
+``pi(l_t) = P(l_t | l_{t-1}, w_k)`` (numbered as in ``docs/design.md``,
+"Equation numbering"); the time-in-letter matrices follow the Markov jump
+particle filter literature (Baydoun et al. 2018).
 """
 
 from __future__ import annotations
 
 import numbers
-from collections.abc import Sequence
 from typing import Any
 
+import networkx as nx
 import numpy as np
 import pyro.distributions as dist
 import torch
+from sklearn.base import BaseEstimator, DensityMixin
 
 import gdbn
 from gdbn._checks import NotFittedError, check_is_fitted, check_option, check_scalar
+from gdbn.sequences import as_letter_sequences, run_lengths, sample_categorical, stay_histogram
+from gdbn.state import check_arrays, check_config, check_shapes, make_config, to_tensor
 
 __all__ = ["TransitionTable", "as_letter_sequences", "run_lengths", "sample_categorical"]
 
 
-def as_letter_sequences(sequences: Any, n_letters: int | None = None) -> list[np.ndarray]:
-    """Validate letter sequences and return them as a list of int64 arrays.
-
-    Parameters
-    ----------
-    sequences : sequence of array-like of int, or 2-D array-like
-        Each element is one sequence of shape (T_k,) of letters ``>= 0``. A
-        2-D array or tensor is read as a batch of equal-length sequences.
-    n_letters : int, optional
-        If given, every letter must be ``< n_letters``.
-
-    Returns
-    -------
-    list of ndarray of int64
-        The sequences.
-    """
-    if hasattr(sequences, "detach"):
-        sequences = sequences.detach().cpu().numpy()
-    if isinstance(sequences, np.ndarray):
-        if sequences.ndim == 1:
-            raise ValueError(
-                "sequences must be a list of 1-D letter arrays (or a 2-D batch); got one 1-D "
-                f"array of shape {sequences.shape}: wrap it in a list"
-            )
-        sequences = list(sequences)
-    if not isinstance(sequences, Sequence) or isinstance(sequences, str):
-        raise ValueError(
-            f"sequences must be a list of 1-D integer arrays; got {type(sequences).__name__}"
-        )
-    out = []
-    for k, seq in enumerate(sequences):
-        if hasattr(seq, "detach"):
-            seq = seq.detach().cpu().numpy()
-        arr = np.asarray(seq)
-        if arr.size == 0:
-            out.append(arr.astype(np.int64).reshape(0))
-            continue
-        if arr.ndim != 1 or not (np.issubdtype(arr.dtype, np.integer) or arr.dtype == bool):
-            raise ValueError(
-                f"sequences[{k}] must be a 1-D integer array; got dtype {arr.dtype} and "
-                f"shape {arr.shape}"
-            )
-        if arr.min() < 0 or (n_letters is not None and arr.max() >= n_letters):
-            bound = "" if n_letters is None else f", {n_letters}"
-            raise ValueError(
-                f"sequences[{k}] must hold letters in [0{bound}); got values in "
-                f"[{arr.min()}, {arr.max()}]"
-            )
-        out.append(arr.astype(np.int64))
-    if not any(len(s) for s in out):
-        raise ValueError("sequences must contain at least one non-empty sequence; got none")
-    return out
-
-
-def run_lengths(letters: torch.Tensor) -> torch.Tensor:
-    """Time already spent in the current letter, along the last dimension.
-
-    Parameters
-    ----------
-    letters : LongTensor of shape (..., T)
-        Letter sequences.
-
-    Returns
-    -------
-    LongTensor of shape (..., T)
-        ``tau_t``: 1 at the first step of every stay, then 2, 3, ...
-    """
-    T = letters.shape[-1]
-    idx = torch.arange(T, device=letters.device).expand(letters.shape)
-    change = torch.ones_like(letters, dtype=torch.bool)
-    change[..., 1:] = letters[..., 1:] != letters[..., :-1]
-    start = torch.where(change, idx, torch.zeros_like(idx))
-    return idx - torch.cummax(start, dim=-1).values + 1
-
-
-class TransitionTable:
+class TransitionTable(DensityMixin, BaseEstimator):
     """Dirichlet-smoothed Markov (and semi-Markov) table over letters.
+
+    A scikit-learn density estimator over letter sequences: ``__init__`` only
+    stores its arguments, ``fit`` returns ``self``, :meth:`score` is the mean
+    log-likelihood of sequences.
 
     Parameters
     ----------
@@ -148,6 +84,11 @@ class TransitionTable:
     jump_probs_ : Tensor of shape (K, K)
         Where a letter goes when it is left: ``probs_`` with the diagonal
         removed and rows renormalised (the diagonal is 1 only when K = 1).
+    prior_floor_ : Tensor of shape (K,)
+        Probability that the prior alone gives a transition never observed
+        from letter ``i``: ``c / (N_i + K c)`` with ``N_i = counts_[i].sum()``
+        (uniform ``1 / K`` for an unseen row); 0 for a table built from known
+        probabilities (:meth:`from_probs`).
     durations_ : Tensor of shape (K, max_duration_)
         ``durations_[i, tau - 1]`` = number of completed stays of exactly
         ``tau`` steps in letter ``i`` (only if ``durations=True``).
@@ -181,20 +122,22 @@ class TransitionTable:
 
     # ------------------------------------------------------------ fitting
 
-    def fit(self, sequences: Any) -> TransitionTable:
+    def fit(self, sequences: Any, y: Any = None) -> TransitionTable:
         """Count transitions (and stays) in letter sequences.
 
         Parameters
         ----------
         sequences : list of array-like of int, each of shape (T_k,)
             Letter sequences; empty ones are skipped.
+        y : None
+            Ignored; present for scikit-learn compatibility.
 
         Returns
         -------
         TransitionTable
             ``self``, fitted.
         """
-        self._validate_params()
+        self._check_params()
         seqs = as_letter_sequences(sequences, self.n_letters)
         K = (
             self.n_letters
@@ -209,7 +152,8 @@ class TransitionTable:
             counts += np.bincount(s[:-1] * K + s[1:], minlength=K * K)
         self._set_tables(counts.reshape(K, K), initial)
         if self.durations:
-            self._fit_durations(seqs, K)
+            hist, max_stay = stay_histogram(seqs, K)
+            self._set_hazard(torch.as_tensor(hist, dtype=self.dtype), torch.as_tensor(max_stay))
         self._validate_fitted()
         return self
 
@@ -220,6 +164,8 @@ class TransitionTable:
         initial_probs: Any = None,
         *,
         durations: Any = None,
+        counts: Any = None,
+        initial_counts: Any = None,
         dtype: torch.dtype = torch.float64,
         **kwargs: Any,
     ) -> TransitionTable:
@@ -233,6 +179,11 @@ class TransitionTable:
             Initial distribution; uniform if omitted.
         durations : array-like of shape (K, max_duration), optional
             Completed-stay histogram enabling the time-in-letter refinement.
+        counts : array-like of shape (K, K), optional
+            Transition counts behind ``probs`` (kept as ``counts_`` for the
+            record; ``probs`` is not recomputed from them). Zero if omitted.
+        initial_counts : array-like of shape (K,), optional
+            Counts of first letters, likewise; zero if omitted.
         dtype : torch.dtype
             Floating dtype of the tensors.
         **kwargs
@@ -241,7 +192,8 @@ class TransitionTable:
         Returns
         -------
         TransitionTable
-            A fitted table whose ``counts_`` are zero.
+            A fitted table (``prior_floor_`` zero: every positive probability
+            is a possible transition).
         """
         P = torch.as_tensor(probs, dtype=dtype)
         if P.dim() != 2 or P.shape[0] != P.shape[1] or (P < 0).any():
@@ -253,10 +205,11 @@ class TransitionTable:
             raise ValueError(f"probs rows must sum to 1; got row sums {P.sum(-1).tolist()}")
         K = P.shape[0]
         table = cls(n_letters=K, durations=durations is not None, dtype=dtype, **kwargs)
-        table._validate_params()
+        table._check_params()
         table.n_letters_ = K
-        table.counts_ = torch.zeros(K, K, dtype=dtype)
-        table.initial_counts_ = torch.zeros(K, dtype=dtype)
+        table.counts_ = table._given_counts(counts, "counts", (K, K))
+        table.initial_counts_ = table._given_counts(initial_counts, "initial_counts", (K,))
+        table.prior_floor_ = torch.zeros(K, dtype=dtype)
         table.probs_ = P / P.sum(-1, keepdim=True)
         if initial_probs is None:
             table.initial_probs_ = torch.full((K,), 1.0 / K, dtype=dtype)
@@ -281,7 +234,17 @@ class TransitionTable:
         table._validate_fitted()
         return table
 
-    def _validate_params(self) -> None:
+    def _given_counts(self, value: Any, name: str, shape: tuple[int, ...]) -> torch.Tensor:
+        if value is None:
+            return torch.zeros(shape, dtype=self.dtype)
+        t = torch.as_tensor(value, dtype=self.dtype).clone()
+        if tuple(t.shape) != shape or (t < 0).any():
+            raise ValueError(
+                f"{name} must be non-negative of shape {shape}; got shape {tuple(t.shape)}"
+            )
+        return t
+
+    def _check_params(self) -> None:
         if self.n_letters is not None:
             check_scalar(self.n_letters, "n_letters", numbers.Integral, low=1)
         check_scalar(self.concentration, "concentration", numbers.Real, low=0.0)
@@ -299,6 +262,15 @@ class TransitionTable:
         self.initial_counts_ = torch.as_tensor(initial, dtype=self.dtype)
         self.probs_ = self._normalise(self.counts_ + c)
         self.initial_probs_ = self._normalise(self.initial_counts_ + c)
+        # What the prior alone gives an unobserved transition, computed as
+        # _normalise does (same total, same division) so that it equals those
+        # entries bit for bit; uniform rows when there is no mass at all.
+        total = (self.counts_ + c).sum(-1)
+        self.prior_floor_ = torch.where(
+            total > 0,
+            c / total.clamp_min(torch.finfo(self.dtype).tiny),
+            torch.full_like(total, 1.0 / K),
+        )
         self.jump_probs_ = self._jump_probs(self.probs_)
 
     @staticmethod
@@ -320,24 +292,6 @@ class TransitionTable:
         return torch.where(
             total > 0, off / total.clamp_min(torch.finfo(probs.dtype).tiny), fallback
         )
-
-    def _fit_durations(self, seqs: list[np.ndarray], K: int) -> None:
-        completed: list[tuple[int, int]] = []
-        max_stay = np.zeros(K, dtype=np.int64)
-        for s in seqs:
-            change = np.flatnonzero(s[1:] != s[:-1]) + 1
-            starts = np.concatenate([[0], change])
-            lengths = np.diff(np.concatenate([starts, [len(s)]]))
-            letters = s[starts]
-            np.maximum.at(max_stay, letters, lengths)
-            # The last stay of a sequence is censored: it lasted at least this
-            # long but was never seen to end, so it only bounds max_stay_.
-            completed.extend(zip(letters[:-1].tolist(), lengths[:-1].tolist(), strict=True))
-        T = max(1, int(max_stay.max()))
-        hist = np.zeros((K, T))
-        for letter, length in completed:
-            hist[letter, length - 1] += 1
-        self._set_hazard(torch.as_tensor(hist, dtype=self.dtype), torch.as_tensor(max_stay))
 
     def _set_hazard(self, hist: torch.Tensor, max_stay: torch.Tensor) -> None:
         K, T = hist.shape
@@ -520,32 +474,125 @@ class TransitionTable:
             tau = torch.where(out[:, t] == prev, tau + 1, torch.ones_like(tau))
         return out[0] if n_sequences is None else out
 
-    def __repr__(self) -> str:
-        K = getattr(self, "n_letters_", self.n_letters)
-        return f"{type(self).__name__}(n_letters={K}, concentration={self.concentration})"
+    def to_networkx(self, threshold: float | None = None) -> nx.DiGraph:
+        """Return the letter graph: edge ``i -> j`` weighted by ``P(S_t = j | S_{t-1} = i)``.
 
+        Parameters
+        ----------
+        threshold : float in [0, 1], optional
+            Keep the edges with ``probs_[i, j] > threshold``. By default the
+            threshold of row ``i`` is the prior's floor ``prior_floor_[i]``, so
+            a fitted table keeps exactly its observed transitions (with
+            ``c > 0`` an observed one has at least ``(1 + c) / (N_i + K c)``)
+            and a table of known probabilities every positive one.
 
-def sample_categorical(
-    probs: torch.Tensor, generator: torch.Generator | None = None
-) -> torch.Tensor:
-    """Draw one category per row by inverting the cumulative distribution.
+        Returns
+        -------
+        networkx.DiGraph
+            Nodes ``0..K-1`` with ``initial`` (``initial_probs_``); edges with
+            ``weight`` (the probability) and ``count`` (``counts_``).
+        """
+        check_is_fitted(self, ["probs_"])
+        if threshold is None:
+            floor = self.prior_floor_[:, None]
+        else:
+            floor = check_scalar(threshold, "threshold", numbers.Real, low=0.0, high=1.0)
+        graph = nx.DiGraph()
+        graph.add_nodes_from(
+            (i, {"initial": float(p)}) for i, p in enumerate(self.initial_probs_.tolist())
+        )
+        for i, j in torch.nonzero(self.probs_ > floor).tolist():
+            graph.add_edge(i, j, weight=float(self.probs_[i, j]), count=float(self.counts_[i, j]))
+        return graph
 
-    Cheaper than ``torch.multinomial`` for many short rows and reproducible
-    through ``generator``.
+    def state_dict(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+        """Return the fitted table as tensors and a strict-JSON config (:mod:`gdbn.state`).
 
-    Parameters
-    ----------
-    probs : Tensor of shape (..., K)
-        Rows summing to one.
-    generator : torch.Generator, optional
-        Source of randomness.
+        Returns
+        -------
+        arrays : dict of str to Tensor
+            ``counts``, ``probs``, ``jump_probs`` (K, K), ``initial_counts``,
+            ``initial_probs``, ``prior_floor`` (K,); with the time-in-letter
+            refinement also ``durations``, ``hazard`` (K, max_duration) and
+            ``max_stay`` (K,).
+        config : dict
+            Kind, schema, params and ``n_letters``, ``max_duration`` (None
+            without the refinement).
+        """
+        check_is_fitted(self, ["probs_"])
+        names = ["counts", "initial_counts", "probs", "initial_probs", "jump_probs", "prior_floor"]
+        hazard = getattr(self, "hazard_", None) is not None
+        if hazard:
+            names += ["durations", "max_stay", "hazard"]
+        arrays = {name: to_tensor(getattr(self, f"{name}_")) for name in names}
+        fitted = {
+            "n_letters": self.n_letters_,
+            "max_duration": self.max_duration_ if hazard else None,
+        }
+        return arrays, make_config(self, fitted)
 
-    Returns
-    -------
-    LongTensor of shape (...)
-    """
-    cdf = probs.cumsum(-1)
-    u = torch.rand(probs.shape[:-1] + (1,), dtype=probs.dtype, generator=generator)
-    # Scale by the row total so rounding in cumsum never pushes u past the end.
-    idx = torch.searchsorted(cdf, u * cdf[..., -1:], right=True).squeeze(-1)
-    return idx.clamp_max(probs.shape[-1] - 1)
+    @classmethod
+    def from_state_dict(cls, arrays: dict[str, Any], config: dict[str, Any]) -> TransitionTable:
+        """Rebuild a fitted table from :meth:`state_dict` output.
+
+        Parameters
+        ----------
+        arrays : dict of str to Tensor
+        config : dict
+
+        Returns
+        -------
+        TransitionTable
+            The same tensors bit for bit (cast to the table's ``dtype``).
+
+        Raises
+        ------
+        ValueError
+            If the kind or schema differ, or an array is missing or misshapen.
+        """
+        self = cls(**check_config(config, cls.__name__))
+        self._check_params()
+        f = config["fitted"]
+        K, T = int(f.get("n_letters", -1)), f.get("max_duration")
+        shapes = {
+            "counts": (K, K),
+            "initial_counts": (K,),
+            "probs": (K, K),
+            "initial_probs": (K,),
+            "jump_probs": (K, K),
+            "prior_floor": (K,),
+        }
+        if T is not None:
+            shapes.update(durations=(K, int(T)), max_stay=(K,), hazard=(K, int(T)))
+        t = check_arrays(arrays, shapes, cls.__name__)
+        check_shapes(t, shapes)
+        self.n_letters_ = K
+        for name, value in t.items():
+            dtype = torch.int64 if name == "max_stay" else self.dtype
+            setattr(self, f"{name}_", value.to(dtype).clone())
+        if T is not None:
+            self.max_duration_ = int(T)
+        self._validate_fitted()
+        return self
+
+    def score(self, sequences: Any, y: Any = None) -> float:
+        """Mean log-likelihood of letter sequences (scikit-learn's ``score``).
+
+        Parameters
+        ----------
+        sequences : list of array-like of int, each of shape (T_k,)
+            Letter sequences; empty ones are skipped.
+        y : None
+            Ignored.
+
+        Returns
+        -------
+        float
+            ``mean_k log P(sequence_k)`` under ``probs_``.
+        """
+        check_is_fitted(self, ["probs_"])
+        seqs = [s for s in as_letter_sequences(sequences, self.n_letters_) if len(s)]
+        return float(torch.stack([self.log_prob(torch.as_tensor(s)) for s in seqs]).mean())
+
+    def __sklearn_is_fitted__(self) -> bool:
+        return getattr(self, "probs_", None) is not None

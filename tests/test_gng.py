@@ -1,5 +1,7 @@
+import json
 import time
 
+import networkx as nx
 import numpy as np
 import pytest
 import torch
@@ -189,3 +191,111 @@ def test_letter_statistics_fallbacks():
         letter_statistics(X, np.array([0, 1, 2, 3]), 3)
     with pytest.raises(ValueError, match="labels must be an integer array of shape"):
         letter_statistics(X, np.zeros(3, dtype=int), 3)
+
+
+def _pinned_data():
+    rng = np.random.default_rng(0)
+    labels = rng.integers(0, len(CENTRES), 2000)
+    return CENTRES[labels] + 0.5 * rng.normal(size=(2000, 2))
+
+
+def test_fitted_means_pinned_for_seed():
+    # Regression pin: these values were printed by the GNG of commit a06a725
+    # (before it became a scikit-learn estimator); the dictionaries' bundles
+    # depend on fits staying bit-identical for a given random_state.
+    X = _pinned_data()
+    gng = GrowingNeuralGas(max_nodes=6, random_state=7).fit(X)
+    np.testing.assert_array_equal(
+        gng.means_,
+        [
+            [-0.013541836975760061, 0.022436837914538627],
+            [10.025515259125221, 10.031370978773664],
+            [5.140358246185439, 4.6932240376996415],
+            [4.74462856134207, 5.393968037575433],
+            [0.009778577176677227, 10.004321656380009],
+            [10.013939304870771, -0.025410628574176832],
+        ],
+    )
+    assert gng.edges_.tolist() == [[0, 2], [0, 3], [1, 2], [1, 3], [2, 3], [2, 4], [3, 5]]
+    assert gng.counts_.tolist() == [381, 405, 246, 173, 416, 379]
+    gng_u = GrowingNeuralGas(
+        max_nodes=5, utility=True, k=2.0, feature_weights="inverse_variance", random_state=1
+    ).fit(X)
+    np.testing.assert_array_equal(gng_u.means_[4], [4.97696627607111, 4.9825527059061105])
+    assert gng_u.edges_.tolist() == [[0, 3], [2, 4], [3, 4]]
+    online = GrowingNeuralGas(max_nodes=4, lambda_=50, random_state=3)
+    for chunk in np.array_split(X, 3):
+        online.partial_fit(chunk)
+    np.testing.assert_array_equal(
+        online.nodes_,
+        [
+            [0.5144742808036211, 2.3494603075163103],
+            [9.455845235667006, 4.910462912877276],
+            [0.5108342620208015, 8.02237144586733],
+            [4.903489960944931, 4.804157518901391],
+        ],
+    )
+
+
+def test_labels_and_graph():
+    X, _ = blobs(1500)
+    gng = GrowingNeuralGas(max_nodes=6, max_age=30, random_state=0).fit(X)
+    np.testing.assert_array_equal(gng.labels_, gng.predict(X))
+    np.testing.assert_array_equal(
+        GrowingNeuralGas(max_nodes=6, max_age=30, random_state=0).fit_predict(X), gng.labels_
+    )
+    g = gng.graph_
+    assert isinstance(g, nx.Graph) and not g.is_directed()
+    assert sorted(g.nodes) == list(range(gng.n_letters_))
+    assert sorted(tuple(sorted(e)) for e in g.edges) == [tuple(e) for e in gng.edges_.tolist()]
+    for k in g.nodes:
+        np.testing.assert_array_equal(g.nodes[k]["mean"], gng.means_[k])
+        np.testing.assert_array_equal(g.nodes[k]["position"], gng.nodes_[k])
+        assert g.nodes[k]["count"] == gng.counts_[k]
+    ages = [a for _, _, a in g.edges(data="age")]
+    assert ages and all(isinstance(a, int) and 0 <= a <= 30 for a in ages)
+    assert gng.n_iter_ >= 1 and gng.get_feature_names_out().tolist()[0] == "growingneuralgas0"
+
+
+@pytest.mark.parametrize("utility", [False, True])
+def test_state_dict_round_trip(utility):
+    X, _ = blobs(3000)
+    gng = GrowingNeuralGas(
+        max_nodes=7, lambda_=60, utility=utility, feature_weights="inverse_variance", random_state=2
+    )
+    gng.partial_fit(X[:1500])
+    arrays, config = gng.state_dict()
+    text = json.dumps(config, allow_nan=False)  # strict JSON
+    assert config["kind"] == "GrowingNeuralGas" and config["schema"] == 1
+    assert all(isinstance(v, torch.Tensor) and v.is_contiguous() for v in arrays.values())
+    again = GrowingNeuralGas.from_state_dict(arrays, json.loads(text))
+    assert again.get_params() == gng.get_params()
+    for name in ("nodes_", "means_", "covariances_", "counts_", "feature_weights_", "edges_"):
+        np.testing.assert_array_equal(getattr(again, name), getattr(gng, name))
+    np.testing.assert_array_equal(again.predict(X), gng.predict(X))
+    np.testing.assert_array_equal(again.transform(X[:100]), gng.transform(X[:100]))
+    assert sorted(again.graph_.edges(data="age")) == sorted(gng.graph_.edges(data="age"))
+    # The adaptation state is stored too: both continue identically.
+    gng.partial_fit(X[1500:])
+    again.partial_fit(X[1500:])
+    np.testing.assert_array_equal(again.nodes_, gng.nodes_)
+    assert again.n_samples_seen_ == gng.n_samples_seen_ == 3000
+
+
+def test_from_state_dict_checks_its_input():
+    X, _ = blobs(500)
+    arrays, config = GrowingNeuralGas(max_nodes=4, random_state=0).fit(X).state_dict()
+    with pytest.raises(ValueError, match=r"config\['kind'\] must be 'GrowingNeuralGas'.*got 'Foo'"):
+        GrowingNeuralGas.from_state_dict(arrays, {**config, "kind": "Foo"})
+    with pytest.raises(ValueError, match=r"config\['schema'\] must be 1.*got 2"):
+        GrowingNeuralGas.from_state_dict(arrays, {**config, "schema": 2})
+    with pytest.raises(ValueError, match=r"missing \['ages'\]"):
+        GrowingNeuralGas.from_state_dict({k: v for k, v in arrays.items() if k != "ages"}, config)
+    bad = {**arrays, "means": arrays["means"][:-1]}
+    with pytest.raises(ValueError, match=r"arrays\['means'\] must have shape \(\d+, 2\)"):
+        GrowingNeuralGas.from_state_dict(bad, config)
+    with pytest.raises(NotFittedError):
+        GrowingNeuralGas().state_dict()
+    seeded = GrowingNeuralGas(max_nodes=3, random_state=np.random.default_rng(0)).fit(X)
+    with pytest.raises(TypeError, match="random_state.*Generator"):
+        seeded.state_dict()

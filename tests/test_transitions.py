@@ -1,3 +1,6 @@
+import json
+
+import networkx as nx
 import numpy as np
 import pytest
 import torch
@@ -165,3 +168,105 @@ def test_run_lengths_and_sample_categorical():
     counts = torch.bincount(draws, minlength=3)
     assert counts[1] == 0
     assert abs(counts[2].item() / 20000 - 0.8) < 0.02  # 7 standard errors
+
+
+def test_prior_floor_equals_unobserved_entries():
+    table = TransitionTable(n_letters=4, concentration=0.7).fit([[0, 1, 1, 2, 0, 1], [2, 2]])
+    unseen = table.counts_ == 0
+    floor = table.prior_floor_[:, None].expand(4, 4)
+    # Bit for bit, so that to_networkx's strict ">" drops exactly these edges.
+    assert torch.equal(table.probs_[unseen], floor[unseen])
+    assert (table.probs_[~unseen] > floor[~unseen]).all()
+    torch.testing.assert_close(table.prior_floor_[3], torch.tensor(0.25).double())  # unseen row
+    ml = TransitionTable(concentration=0.0).fit([[0, 1, 1]])
+    assert ml.prior_floor_.tolist() == [0.0, 0.0]
+    assert TransitionTable.from_probs(P, PI).prior_floor_.tolist() == [0.0, 0.0, 0.0]
+
+
+def test_to_networkx_letter_graph():
+    table = TransitionTable(n_letters=4, concentration=1.0).fit([[0, 1, 1, 2, 0, 1], [2, 2]])
+    g = table.to_networkx()
+    assert isinstance(g, nx.DiGraph) and sorted(g.nodes) == [0, 1, 2, 3]
+    observed = {tuple(ij) for ij in torch.nonzero(table.counts_).tolist()}
+    assert set(g.edges) == observed  # the prior's floor is not an edge
+    for i, j, w in g.edges(data="weight"):
+        assert w == float(table.probs_[i, j]) and g.edges[i, j]["count"] == table.counts_[i, j]
+    assert g.nodes[0]["initial"] == float(table.initial_probs_[0])
+    assert not nx.has_path(g, 0, 3)  # letter 3 was never visited
+    # Known probabilities: every positive entry is an edge; a threshold prunes.
+    known = TransitionTable.from_probs(P, PI).to_networkx()
+    assert known.number_of_edges() == 9
+    assert set(TransitionTable.from_probs(P, PI).to_networkx(threshold=0.25).edges) == {
+        (0, 0),
+        (1, 1),
+        (2, 0),
+        (2, 1),
+        (2, 2),
+    }
+    with pytest.raises(ValueError, match=r"threshold must be in \[0.0, 1.0\]; got 2"):
+        table.to_networkx(threshold=2)
+
+
+@pytest.mark.parametrize("durations", [False, True])
+def test_state_dict_round_trip(durations):
+    g = torch.Generator().manual_seed(4)
+    seqs = list(TransitionTable.from_probs(P, PI).sample(80, n_sequences=10, generator=g))
+    table = TransitionTable(concentration=0.3, durations=durations, dtype=torch.float64).fit(seqs)
+    arrays, config = table.state_dict()
+    text = json.dumps(config, allow_nan=False)
+    assert config["kind"] == "TransitionTable" and config["schema"] == 1
+    assert config["params"]["dtype"] == {"torch.dtype": "float64"}
+    again = TransitionTable.from_state_dict(arrays, json.loads(text))
+    assert again.get_params() == table.get_params()
+    names = [
+        "counts_",
+        "initial_counts_",
+        "probs_",
+        "initial_probs_",
+        "jump_probs_",
+        "prior_floor_",
+    ]
+    if durations:
+        names += ["durations_", "max_stay_", "hazard_"]
+        assert set(arrays) == {n.rstrip("_") for n in names}
+        assert again.max_duration_ == table.max_duration_
+    for name in names:
+        assert torch.equal(getattr(again, name), getattr(table, name)), name
+    seq = seqs[0]
+    assert torch.equal(again.log_prob(seq, durations), table.log_prob(seq, durations))
+    draw = [
+        t.sample(30, 5, generator=torch.Generator().manual_seed(9), use_durations=durations)
+        for t in (table, again)
+    ]
+    assert torch.equal(draw[0], draw[1])
+    assert set(again.to_networkx().edges) == set(table.to_networkx().edges)
+
+
+def test_from_state_dict_checks_its_input():
+    arrays, config = TransitionTable(n_letters=3).fit([[0, 1, 2, 1]]).state_dict()
+    with pytest.raises(ValueError, match=r"config\['kind'\] must be 'TransitionTable'"):
+        TransitionTable.from_state_dict(arrays, {**config, "kind": "GrowingNeuralGas"})
+    with pytest.raises(ValueError, match=r"config\['schema'\] must be 1 .*got '1'"):
+        TransitionTable.from_state_dict(arrays, {**config, "schema": "1"})
+    with pytest.raises(ValueError, match=r"missing \['prior_floor'\]"):
+        TransitionTable.from_state_dict(
+            {k: v for k, v in arrays.items() if k != "prior_floor"}, config
+        )
+    with pytest.raises(ValueError, match=r"arrays\['probs'\] must have shape \(3, 3\)"):
+        TransitionTable.from_state_dict({**arrays, "probs": torch.ones(2, 2)}, config)
+
+
+def test_from_probs_keeps_given_counts():
+    counts = torch.tensor([[3.0, 1.0, 0.0], [0.0, 2.0, 2.0], [1.0, 1.0, 1.0]])
+    table = TransitionTable.from_probs(P, PI, counts=counts, initial_counts=[2.0, 0.0, 1.0])
+    assert torch.equal(table.counts_, counts.double())
+    assert table.initial_counts_.tolist() == [2.0, 0.0, 1.0]
+    with pytest.raises(ValueError, match=r"counts must be non-negative of shape \(3, 3\)"):
+        TransitionTable.from_probs(P, PI, counts=torch.ones(2, 3))
+
+
+def test_score_is_mean_sequence_log_likelihood():
+    table = TransitionTable.from_probs(P, PI)
+    seqs = [torch.tensor([0, 1, 2]), torch.tensor([2, 2, 0, 0, 1])]
+    expected = (table.log_prob(seqs[0]) + table.log_prob(seqs[1])) / 2
+    assert table.score(seqs) == pytest.approx(float(expected), rel=1e-12)
