@@ -51,7 +51,7 @@ _LAZY = {
     "NotFittedError": "gdbn._checks",
     "TransitionTable": "gdbn.transitions",
     "KalmanFilter": "gdbn.kalman",
-    "AttractorKalman": "gdbn.kalman",
+    "AttractorKalman": "gdbn.attractor",
     "KalmanState": "gdbn.kalman",
     "kalman_filter": "gdbn.kalman",
     "MarkovJumpParticleFilter": "gdbn.mjpf",

@@ -5,17 +5,17 @@ jump particle filter and by the motion dictionary's attractor: a functional
 core (:func:`kalman_predict`, :func:`kalman_update`) that broadcasts over any
 leading batch dimensions (particles, candidates, letters), small typed records
 for its state and diagnostics (BlackJAX style), the :class:`KalmanFilter`
-model object, the paper's velocity attractor :class:`AttractorKalman` (eq. 14)
-and :func:`kalman_filter`, which runs a whole sequence.
+model object, :func:`kalman_filter`, which runs a whole sequence, and
+:func:`check_linear_gaussian_levels`, the validation of a GDBN's per-letter
+linear-Gaussian levels. The paper's velocity attractor (eq. 14) lives in
+:mod:`gdbn.attractor` and is re-exported here.
 
 Observations containing NaN (sensor dropout) skip the update: the state is the
 prediction, the log-likelihood contribution is 0 and ``missing`` is True.
 
 References
 ----------
-Krayani et al., eq. (14) (``eq_dynamic_model_attractor``; numbered as in
-DESIGN.md): ``x_{t+1} = x_t + alpha * l_t^v * dt + eps_t`` with
-``alpha = K_v / (1 + K_v)``.
+Krayani et al., eq. (14) (``docs/design.md``, "Equation numbering").
 """
 
 from __future__ import annotations
@@ -26,15 +26,13 @@ from typing import Any, NamedTuple
 import pyro.distributions as dist
 import torch
 
-from gdbn.divergences import bhattacharyya_gaussian
-
 __all__ = [
-    "AttractorKalman",
     "KalmanFilter",
     "KalmanRun",
     "KalmanState",
     "KalmanUpdateInfo",
     "as_covariance",
+    "check_linear_gaussian_levels",
     "kalman_filter",
     "kalman_predict",
     "kalman_update",
@@ -139,6 +137,80 @@ def as_covariance(
     if not torch.isfinite(t).all() or not torch.allclose(t, t.transpose(-1, -2), atol=1e-10):
         raise ValueError(f"{name} must be finite and symmetric; got {t}")
     return t
+
+
+def check_linear_gaussian_levels(
+    K: int,
+    letter_means: Any,
+    letter_covs: Any,
+    drift: Any,
+    transition_matrix: Any,
+    process_cov: Any,
+    observation_matrix: Any,
+    observation_cov: Any,
+    dtype: torch.dtype,
+) -> tuple[torch.Tensor, ...]:
+    """Read and check per-letter linear-Gaussian levels (the MJPF's Kalman path).
+
+    Parameters
+    ----------
+    K : int
+        Number of letters.
+    letter_means : array-like of shape (K, n)
+    letter_covs : float or array-like of shape (K, n, n)
+    drift : array-like of shape (K, n) or None
+        Zeros if None.
+    transition_matrix : array-like of shape (n, n) or (K, n, n), or None
+        Identity if None.
+    process_cov : float or array-like of shape (n,), (n, n) or (K, n, n)
+    observation_matrix : array-like of shape (m, n) or None
+        Identity if None.
+    observation_cov : float or array-like of shape (m,) or (m, m)
+        Positive definite.
+    dtype : torch.dtype
+
+    Returns
+    -------
+    tuple of Tensor
+        ``(means, covs, drift, A, Q, H, R)``.
+    """
+    mu = torch.as_tensor(letter_means, dtype=dtype)
+    if mu.dim() != 2 or mu.shape[0] != K:
+        raise ValueError(
+            f"letter_means must have shape ({K}, n) for the table's {K} letters; "
+            f"got {tuple(mu.shape)}"
+        )
+    n = mu.shape[1]
+    Sigma = as_covariance(letter_covs, n, "letter_covs", dtype)
+    if Sigma.shape != (K, n, n):
+        raise ValueError(
+            f"letter_covs must have shape ({K}, {n}, {n}); got {tuple(Sigma.shape)}"
+        )
+    eye = torch.eye(n, dtype=dtype)
+    A = eye if transition_matrix is None else torch.as_tensor(transition_matrix, dtype=dtype)
+    if A.shape not in ((n, n), (K, n, n)):
+        raise ValueError(
+            f"transition_matrix must have shape ({n}, {n}) or ({K}, {n}, {n}); got "
+            f"{tuple(A.shape)}"
+        )
+    Q = as_covariance(process_cov, n, "process_cov", dtype)
+    if Q.shape not in ((n, n), (K, n, n)):
+        raise ValueError(
+            f"process_cov must have shape ({n}, {n}) or ({K}, {n}, {n}); got {tuple(Q.shape)}"
+        )
+    b = torch.zeros(K, n, dtype=dtype) if drift is None else torch.as_tensor(drift, dtype=dtype)
+    if b.shape != (K, n):
+        raise ValueError(f"drift must have shape ({K}, {n}); got {tuple(b.shape)}")
+    H = eye if observation_matrix is None else torch.as_tensor(observation_matrix, dtype=dtype)
+    if H.dim() != 2 or H.shape[1] != n:
+        raise ValueError(f"observation_matrix must have shape (m, {n}); got {tuple(H.shape)}")
+    m = H.shape[0]
+    R = as_covariance(observation_cov, m, "observation_cov", dtype)
+    if R.shape != (m, m) or torch.linalg.cholesky_ex(R)[1] > 0:
+        raise ValueError(
+            f"observation_cov must be a positive definite ({m}, {m}) matrix; got {R}"
+        )
+    return mu, Sigma, b, A, Q, H, R
 
 
 def _matvec(M: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
@@ -433,148 +505,6 @@ class KalmanFilter:
         return dist.MultivariateNormal(_matvec(H, torch.as_tensor(mean, dtype=self.dtype)), S)
 
 
-class AttractorKalman(KalmanFilter):
-    """The paper's velocity attractor, ``x_{t+1} = x_t + alpha * l_t^v * dt + eps_t``.
-
-    Symbolic velocities ``l^v`` (the letters of a velocity word) act as
-    attractors: integrating ``dx/dt = -K_v (dx/dt - l^v)`` gives a step of
-    ``alpha * l^v * dt`` with ``alpha = K_v / (1 + K_v)``. The position is
-    observed directly (``H = I``), so the diagnostic message
-    ``p(z_t | x_t)`` is the Gaussian ``N(z_t, R)`` in state space.
-
-    Parameters
-    ----------
-    gain : float, optional
-        ``K_v > 0``. Exactly one of ``gain`` and ``alpha`` is given.
-    alpha : float, optional
-        Attraction strength in (0, 1).
-    dt : float
-        Time step.
-    process_cov : float or array-like of shape (n,) or (n, n)
-        ``Sigma``, covariance of ``eps_t``.
-    observation_cov : float or array-like of shape (n,) or (n, n)
-        ``R`` of the position fixes.
-    dim : int
-        State dimension ``n`` (2 or 3 for a UAV).
-    dtype : torch.dtype
-        Dtype of the stored matrices.
-
-    References
-    ----------
-    Krayani et al., eq. (14).
-    """
-
-    def __init__(
-        self,
-        gain: float | None = None,
-        alpha: float | None = None,
-        dt: float = 1.0,
-        process_cov: Any = 1.0,
-        observation_cov: Any = 1.0,
-        dim: int = 2,
-        dtype: torch.dtype = torch.float64,
-    ):
-        if (gain is None) == (alpha is None):
-            raise ValueError(
-                f"give exactly one of gain (K_v) and alpha; got gain={gain!r}, alpha={alpha!r}"
-            )
-        if gain is not None:
-            if not gain > 0:
-                raise ValueError(f"gain must be > 0; got {gain!r}")
-            alpha = gain / (1.0 + gain)
-        if not 0.0 < alpha < 1.0:
-            raise ValueError(f"alpha must be in (0, 1); got {alpha!r}")
-        if not dt > 0:
-            raise ValueError(f"dt must be > 0; got {dt!r}")
-        eye = torch.eye(dim, dtype=dtype)
-        super().__init__(
-            eye, eye, process_cov, observation_cov, control_matrix=alpha * dt * eye, dtype=dtype
-        )
-        self.alpha = float(alpha)
-        self.dt = float(dt)
-
-    def predictive_message(self, mean: Any, cov: Any, velocity: Any) -> dist.MultivariateNormal:
-        """Predictive message ``p(x_t | x_{t-1})`` under the velocity letter ``l^v``.
-
-        Parameters
-        ----------
-        mean : Tensor of shape (..., n)
-        cov : Tensor of shape (..., n, n)
-        velocity : Tensor of shape (..., n)
-            Velocity letter ``l_t^v``.
-
-        Returns
-        -------
-        pyro.distributions.MultivariateNormal
-        """
-        pred = self.predict(mean, cov, velocity)
-        return dist.MultivariateNormal(pred.mean, pred.cov)
-
-    def diagnostic_message(self, observation: Any) -> dist.MultivariateNormal:
-        """Diagnostic message ``p(z_t | x_t)`` as a Gaussian over ``x_t``: ``N(z_t, R)``.
-
-        Parameters
-        ----------
-        observation : Tensor of shape (..., n)
-
-        Returns
-        -------
-        pyro.distributions.MultivariateNormal
-        """
-        z = torch.as_tensor(observation, dtype=self.dtype)
-        return dist.MultivariateNormal(z, self.observation_cov)
-
-    def abnormality(self, predicted: KalmanState, observation: Any) -> torch.Tensor:
-        """Bhattacharyya distance between predictive and diagnostic messages.
-
-        Parameters
-        ----------
-        predicted : KalmanState
-            Output of :meth:`predict`.
-        observation : Tensor of shape (..., n)
-
-        Returns
-        -------
-        Tensor of shape (...)
-            NaN where the observation is missing.
-        """
-        z = torch.as_tensor(observation, dtype=self.dtype)
-        missing = torch.isnan(z).any(-1)
-        db = bhattacharyya_gaussian(
-            predicted.mean, predicted.cov, torch.nan_to_num(z), self.observation_cov, jitter=1e-12
-        )
-        return torch.where(missing, torch.full_like(db, float("nan")), db)
-
-    def execute(
-        self,
-        velocity_word: Any,
-        initial_mean: Any,
-        initial_cov: Any,
-        observations: Any = None,
-    ) -> KalmanRun:
-        """Execute a velocity word: predict along it, updating on any position fixes.
-
-        Parameters
-        ----------
-        velocity_word : Tensor of shape (T, ..., n)
-            Velocity letters ``l_1^v .. l_T^v``.
-        initial_mean : Tensor of shape (..., n)
-            Position before the first letter.
-        initial_cov : Tensor of shape (..., n, n)
-        observations : Tensor of shape (T, ..., n), optional
-            Position fixes; NaN rows (or None for all) are dead reckoning.
-
-        Returns
-        -------
-        KalmanRun
-            Moments after each letter.
-        """
-        word = torch.as_tensor(velocity_word, dtype=self.dtype)
-        if observations is None:
-            observations = torch.full_like(word, float("nan"))
-        return kalman_filter(observations, self, initial_mean, initial_cov, controls=word)
-
-
 def kalman_filter(
     observations: Any,
     model: KalmanFilter,
@@ -632,3 +562,14 @@ def kalman_filter(
         out["log_likelihood"].append(info.log_likelihood)
         out["missing"].append(info.missing)
     return KalmanRun(**{k: torch.stack(torch.broadcast_tensors(*v)) for k, v in out.items()})
+
+
+def __getattr__(name: str) -> Any:
+    # AttractorKalman moved to gdbn.attractor (which imports this module);
+    # resolving it on first access keeps `from gdbn.kalman import
+    # AttractorKalman` working without an import cycle (PEP 562).
+    if name == "AttractorKalman":
+        from gdbn.attractor import AttractorKalman
+
+        return AttractorKalman
+    raise AttributeError(f"module 'gdbn.kalman' has no attribute {name!r}")

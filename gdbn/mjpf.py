@@ -33,14 +33,21 @@ from __future__ import annotations
 
 import math
 import numbers
-from typing import Any, NamedTuple
+from typing import Any
 
 import torch
 
 import gdbn
 from gdbn._checks import check_option, check_scalar
 from gdbn.divergences import bhattacharyya_gaussian
-from gdbn.kalman import as_covariance, kalman_predict, kalman_update, whiten
+from gdbn.kalman import (
+    as_covariance,
+    check_linear_gaussian_levels,
+    kalman_predict,
+    kalman_update,
+    whiten,
+)
+from gdbn.particles import WEIGHTINGS, FilterRun, ParticleState, StepInfo, systematic_resample
 from gdbn.transitions import TransitionTable, sample_categorical
 
 __all__ = [
@@ -51,7 +58,6 @@ __all__ = [
     "systematic_resample",
 ]
 
-WEIGHTINGS = ("likelihood", "diagnostic", "both")
 _EPS = 1e-12
 
 
@@ -63,125 +69,6 @@ def _half_logdet_chol(L: torch.Tensor) -> torch.Tensor:
 def _half_logdet(M: torch.Tensor) -> torch.Tensor:
     # log det(M) / 2 of a symmetric positive definite matrix.
     return _half_logdet_chol(torch.linalg.cholesky(M))
-
-
-class ParticleState(NamedTuple):
-    """The particle cloud after a step.
-
-    Attributes
-    ----------
-    letter : LongTensor of shape (N,)
-        Letter ``S_t`` of each particle.
-    duration : LongTensor of shape (N,)
-        Steps spent in that letter so far (``tau >= 1``).
-    mean : Tensor of shape (N, n)
-        Kalman means.
-    cov : Tensor of shape (n, n) or (N, n, n)
-        Kalman covariances; a single shared matrix while every particle's
-        covariance is the same (shared dynamics and initial covariance).
-    log_weight : Tensor of shape (N,)
-        Normalised log weights (``logsumexp == 0``).
-    t : int
-        Number of steps processed.
-    """
-
-    letter: torch.Tensor
-    duration: torch.Tensor
-    mean: torch.Tensor
-    cov: torch.Tensor
-    log_weight: torch.Tensor
-    t: int
-
-
-class StepInfo(NamedTuple):
-    """What one step saw.
-
-    Attributes
-    ----------
-    abnormality : Tensor of shape ()
-        Discrete KL abnormality (NaN if the observation is missing).
-    observation_distance : Tensor of shape ()
-        Weighted mean over particles of ``D_B`` between the predicted
-        observation ``N(H m, H P H^T)`` and ``N(z_t, R)`` (NaN if missing).
-    letter_distance : Tensor of shape ()
-        Weighted mean of ``D_B`` between the prediction ``N(m, P)`` and the
-        particle letter's Gaussian ``N(mean_S, cov_S)``.
-    diagnostic : Tensor of shape (K,)
-        The diagnostic message ``lambda(S)`` (NaN if missing).
-    letter_probs : Tensor of shape (K,)
-        Filtered letter distribution ``P(S_t | z_{0:t})`` (weighted particles).
-    state_mean : Tensor of shape (n,)
-        Filtered mean of ``x_t``.
-    log_evidence : Tensor of shape ()
-        ``log p(z_t | z_{0:t-1})`` estimated with the Kalman likelihoods (0 if missing).
-    ess : Tensor of shape ()
-        Effective sample size after weighting, before resampling.
-    resampled : BoolTensor of shape ()
-    missing : BoolTensor of shape ()
-    """
-
-    abnormality: torch.Tensor
-    observation_distance: torch.Tensor
-    letter_distance: torch.Tensor
-    diagnostic: torch.Tensor
-    letter_probs: torch.Tensor
-    state_mean: torch.Tensor
-    log_evidence: torch.Tensor
-    ess: torch.Tensor
-    resampled: torch.Tensor
-    missing: torch.Tensor
-
-
-class FilterRun(NamedTuple):
-    """A filtered sequence: every :class:`StepInfo` field stacked over time ``T``.
-
-    Attributes
-    ----------
-    abnormality, observation_distance, letter_distance : Tensor of shape (T,)
-    diagnostic, letter_probs : Tensor of shape (T, K)
-    state_mean : Tensor of shape (T, n)
-    log_evidence, ess : Tensor of shape (T,)
-    resampled, missing : BoolTensor of shape (T,)
-    final_state : ParticleState
-    n_missing : int
-        Number of missing (NaN) observations.
-    """
-
-    abnormality: torch.Tensor
-    observation_distance: torch.Tensor
-    letter_distance: torch.Tensor
-    diagnostic: torch.Tensor
-    letter_probs: torch.Tensor
-    state_mean: torch.Tensor
-    log_evidence: torch.Tensor
-    ess: torch.Tensor
-    resampled: torch.Tensor
-    missing: torch.Tensor
-    final_state: ParticleState
-    n_missing: int
-
-
-def systematic_resample(
-    weights: torch.Tensor, generator: torch.Generator | None = None
-) -> torch.Tensor:
-    """Systematic resampling indices.
-
-    Parameters
-    ----------
-    weights : Tensor of shape (N,)
-        Normalised weights.
-    generator : torch.Generator, optional
-
-    Returns
-    -------
-    LongTensor of shape (N,)
-        Ancestor of each new particle.
-    """
-    N = weights.shape[0]
-    u = torch.rand((), dtype=weights.dtype, generator=generator)
-    positions = (torch.arange(N, dtype=weights.dtype) + u) / N
-    cdf = weights.cumsum(0)
-    return torch.searchsorted(cdf, positions * cdf[-1]).clamp_max(N - 1)
 
 
 class MarkovJumpParticleFilter:
@@ -283,43 +170,11 @@ class MarkovJumpParticleFilter:
                 "use_durations=True needs a table fitted with durations=True; got "
                 "a table without hazard_"
             )
-        K = table.n_letters_
-        mu = torch.as_tensor(letter_means, dtype=dtype)
-        if mu.dim() != 2 or mu.shape[0] != K:
-            raise ValueError(
-                f"letter_means must have shape ({K}, n) for the table's {K} letters; "
-                f"got {tuple(mu.shape)}"
-            )
-        n = mu.shape[1]
-        Sigma = as_covariance(letter_covs, n, "letter_covs", dtype)
-        if Sigma.shape != (K, n, n):
-            raise ValueError(
-                f"letter_covs must have shape ({K}, {n}, {n}); got {tuple(Sigma.shape)}"
-            )
-        eye = torch.eye(n, dtype=dtype)
-        A = eye if transition_matrix is None else torch.as_tensor(transition_matrix, dtype=dtype)
-        if A.shape not in ((n, n), (K, n, n)):
-            raise ValueError(
-                f"transition_matrix must have shape ({n}, {n}) or ({K}, {n}, {n}); got "
-                f"{tuple(A.shape)}"
-            )
-        Q = as_covariance(process_cov, n, "process_cov", dtype)
-        if Q.shape not in ((n, n), (K, n, n)):
-            raise ValueError(
-                f"process_cov must have shape ({n}, {n}) or ({K}, {n}, {n}); got {tuple(Q.shape)}"
-            )
-        b = torch.zeros(K, n, dtype=dtype) if drift is None else torch.as_tensor(drift, dtype=dtype)
-        if b.shape != (K, n):
-            raise ValueError(f"drift must have shape ({K}, {n}); got {tuple(b.shape)}")
-        H = eye if observation_matrix is None else torch.as_tensor(observation_matrix, dtype=dtype)
-        if H.dim() != 2 or H.shape[1] != n:
-            raise ValueError(f"observation_matrix must have shape (m, {n}); got {tuple(H.shape)}")
-        m = H.shape[0]
-        R = as_covariance(observation_cov, m, "observation_cov", dtype)
-        if R.shape != (m, m) or torch.linalg.cholesky_ex(R)[1] > 0:
-            raise ValueError(
-                f"observation_cov must be a positive definite ({m}, {m}) matrix; got {R}"
-            )
+        mu, Sigma, b, A, Q, H, R = check_linear_gaussian_levels(
+            table.n_letters_, letter_means, letter_covs, drift, transition_matrix,
+            process_cov, observation_matrix, observation_cov, dtype,
+        )
+        K, n, m = table.n_letters_, mu.shape[1], H.shape[0]
         self.table = table
         self.letter_means = mu
         self.letter_covs = Sigma
@@ -484,39 +339,8 @@ class MarkovJumpParticleFilter:
         if z.shape != (self.obs_dim,):
             raise ValueError(f"observation must have shape ({self.obs_dim},); got {tuple(z.shape)}")
         w_prev = state.log_weight.exp()
-        K = self.n_letters
-
         # 1-2. Letter and continuous prediction (t = 0 uses the prior of x_0).
-        if state.t == 0:
-            letter, duration = state.letter, state.duration
-            pred_mean, pred_cov = state.mean, state.cov
-            prior_rows = None
-        else:
-            if self.use_durations:
-                prior_rows = self.table.transition_probs_given_duration(
-                    state.letter, state.duration
-                )
-                letter = sample_categorical(prior_rows, generator)
-            else:
-                prior_rows = None
-                u = torch.rand((state.letter.shape[0], 1), dtype=self.dtype, generator=generator)
-                letter = torch.searchsorted(self._cdf[state.letter], u, right=True).squeeze(-1)
-            duration = torch.where(
-                letter == state.letter, state.duration + 1, torch.ones_like(state.duration)
-            )
-            A = (
-                self.transition_matrix
-                if self.transition_matrix.dim() == 2
-                else self.transition_matrix[letter]
-            )
-            Q = self.process_cov if self.process_cov.dim() == 2 else self.process_cov[letter]
-            if control is None:
-                b = self.drift[letter]
-            else:
-                u = torch.as_tensor(control, dtype=self.dtype)
-                b = u if self.control_matrix is None else u @ self.control_matrix.T
-            pred_mean, pred_cov = kalman_predict(state.mean, state.cov, A, Q, b)
-
+        letter, duration, pred_mean, pred_cov, prior_rows = self._predict(state, control, generator)
         missing = bool(torch.isnan(z).any())
         if missing:
             mean, cov, log_w = pred_mean, pred_cov, state.log_weight
@@ -524,38 +348,13 @@ class MarkovJumpParticleFilter:
             abnormality = obs_dist = letter_dist = self._nan
             log_evidence = self._zero
         else:
-            # 3. Kalman update of every particle.
-            (mean, cov), kinfo = kalman_update(
-                pred_mean,
-                pred_cov,
-                z,
-                self.observation_matrix,
-                self.observation_cov,
-                check_missing=False,
+            # 3-4. Kalman update of every particle, abnormalities, weights.
+            mean, cov, log_w, lam, abnormality, obs_dist, letter_dist, log_evidence = (
+                self._update(state, letter, pred_mean, pred_cov, prior_rows, z, w_prev)
             )
-            log_lam = torch.log_softmax(self._log_diagnostic(z), dim=-1)
-            lam = log_lam.exp()
-            abnormality = self._kl_abnormality(state, prior_rows, lam, log_lam, w_prev)
-            if self.continuous_abnormalities:
-                obs_dist, letter_dist = self._continuous_abnormalities(
-                    pred_mean, pred_cov, letter, z, w_prev
-                )
-            else:
-                obs_dist = letter_dist = self._nan
-            # 4. Weights.
-            loglik = kinfo.log_likelihood
-            log_evidence = torch.logsumexp(state.log_weight + loglik, 0)
-            if self.weighting == "likelihood":
-                incr = loglik
-            elif self.weighting == "diagnostic":
-                incr = log_lam[letter]
-            else:
-                incr = loglik + log_lam[letter]
-            log_w = state.log_weight + incr
-            log_w = log_w - torch.logsumexp(log_w, 0)
 
         w = log_w.exp()
-        letter_probs = torch.zeros(K, dtype=self.dtype).index_add_(0, letter, w)
+        letter_probs = torch.zeros(self.n_letters, dtype=self.dtype).index_add_(0, letter, w)
         state_mean = w @ mean
         ess = 1.0 / w.pow(2).sum()
         N = w.shape[0]
@@ -583,6 +382,75 @@ class MarkovJumpParticleFilter:
         if gdbn.is_validation_enabled():
             self._validate_step(new_state, info)
         return new_state, info
+
+    def _predict(
+        self, state: ParticleState, control: Any, generator: torch.Generator | None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        # Letters from the transition rows (time-in-letter rows if used), then
+        # the Kalman time update with the new letter's dynamics.
+        if state.t == 0:
+            return state.letter, state.duration, state.mean, state.cov, None
+        if self.use_durations:
+            prior_rows = self.table.transition_probs_given_duration(state.letter, state.duration)
+            letter = sample_categorical(prior_rows, generator)
+        else:
+            prior_rows = None
+            u = torch.rand((state.letter.shape[0], 1), dtype=self.dtype, generator=generator)
+            letter = torch.searchsorted(self._cdf[state.letter], u, right=True).squeeze(-1)
+        duration = torch.where(
+            letter == state.letter, state.duration + 1, torch.ones_like(state.duration)
+        )
+        A = self.transition_matrix
+        A = A if A.dim() == 2 else A[letter]
+        Q = self.process_cov if self.process_cov.dim() == 2 else self.process_cov[letter]
+        if control is None:
+            b = self.drift[letter]
+        else:
+            u = torch.as_tensor(control, dtype=self.dtype)
+            b = u if self.control_matrix is None else u @ self.control_matrix.T
+        pred_mean, pred_cov = kalman_predict(state.mean, state.cov, A, Q, b)
+        return letter, duration, pred_mean, pred_cov, prior_rows
+
+    def _update(
+        self,
+        state: ParticleState,
+        letter: torch.Tensor,
+        pred_mean: torch.Tensor,
+        pred_cov: torch.Tensor,
+        prior_rows: torch.Tensor | None,
+        z: torch.Tensor,
+        w_prev: torch.Tensor,
+    ) -> tuple[torch.Tensor, ...]:
+        # The measurement update of every particle's Kalman filter, the
+        # step's abnormalities, and the new normalised log weights.
+        (mean, cov), kinfo = kalman_update(
+            pred_mean,
+            pred_cov,
+            z,
+            self.observation_matrix,
+            self.observation_cov,
+            check_missing=False,
+        )
+        log_lam = torch.log_softmax(self._log_diagnostic(z), dim=-1)
+        lam = log_lam.exp()
+        abnormality = self._kl_abnormality(state, prior_rows, lam, log_lam, w_prev)
+        if self.continuous_abnormalities:
+            obs_dist, letter_dist = self._continuous_abnormalities(
+                pred_mean, pred_cov, letter, z, w_prev
+            )
+        else:
+            obs_dist = letter_dist = self._nan
+        loglik = kinfo.log_likelihood
+        log_evidence = torch.logsumexp(state.log_weight + loglik, 0)
+        if self.weighting == "likelihood":
+            incr = loglik
+        elif self.weighting == "diagnostic":
+            incr = log_lam[letter]
+        else:
+            incr = loglik + log_lam[letter]
+        log_w = state.log_weight + incr
+        log_w = log_w - torch.logsumexp(log_w, 0)
+        return mean, cov, log_w, lam, abnormality, obs_dist, letter_dist, log_evidence
 
     def _kl_abnormality(
         self,
