@@ -1,0 +1,538 @@
+"""The online jammer localiser: one resample-move particle system per detected jammer.
+
+This module owns :class:`JammerLocaliser`, the public face of the online
+inference of jammer hypotheses ``theta_j = (q_j, r_j, p_j)`` (ground position,
+jamming radius, transmit power) from the SINR the UAV measures (Section
+III-C, eqs. 19-20): it takes one observation per step, decides when a jammed
+observation needs a new tracker, routes observations to the trackers that
+could feel them, and reports estimates, posteriors, theta* and mirror modes.
+How a tracker is started, updated, resampled and moved lives in
+:mod:`~gdbn.inference.localisation.smc`; the model whose posterior every
+tracker holds is :class:`~gdbn.inference.localisation.JammerModel`.
+
+References
+----------
+Eqs. (19) and (20), numbered as in docs/design.md, "Equation numbering"; the
+mirror ambiguity of a straight pass in docs/design.md, "Decisions on the
+paper's loose ends".
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from gdbn.datasets.channel import Channel
+from gdbn.datasets.env import PointChannel
+from gdbn.datasets.scenario import Scenario
+from gdbn.inference.localisation._common import DTYPE, LOG_2PI, LocalisationError
+from gdbn.inference.localisation.likelihood import predicted_sinr_db
+from gdbn.inference.localisation.model import JammerModel
+from gdbn.inference.localisation.particles import (
+    _entropy,
+    _ess,
+    _ObservationStore,
+    _Tracker,
+    _weighted_moments,
+)
+from gdbn.inference.localisation.priors import priors_from_world
+from gdbn.inference.localisation.smc import _TrackerUpdates
+
+__all__ = ["JammerLocaliser"]
+
+
+class JammerLocaliser(_TrackerUpdates):
+    """Online localisation of every jammer the UAV meets, one particle system per jammer.
+
+    Feed it one observation per trajectory step with :meth:`observe`. An
+    observation is *jammed* when it lies more than ``jam_threshold_db`` below
+    the nominal (jammer-free) SINR, which the UAV knows from the mission
+    information. A jammed observation that no existing tracker explains (no
+    appreciable weight of particles predicting it within ``jam_threshold_db``,
+    the other trackers at their theta*) spawns a new tracker: importance
+    sampling of :class:`JammerModel` over all stored observations near the
+    entry point, with the detection guide (entry point on the disk boundary)
+    as proposal, via :func:`pyro.infer.importance.vectorized_importance_weights`.
+    Later observations are routed to the trackers whose particles could feel
+    them (within ``r_max`` + cloud extent + ``reach_margin_m``; every tracker
+    under the physical model), buffered, and processed in blocks of
+    ``block_size`` or at once when the jammed/nominal status flips (a disk
+    boundary: the informative moments). A block multiplies the weights by its
+    likelihood; when the ESS falls below ``ess_threshold * n_particles``
+    the particles are resampled systematically (sorted along the posterior's
+    principal axis, so mirror modes keep their shares) and moved with
+    Metropolis sweeps on the full history (random walk, plus reflections
+    across the path that let the two modes of a straight pass rebalance),
+    which leave the posterior invariant. A block that no particle fits
+    (every particle misses an observation by many sigma, e.g. the next
+    boundary crossing falls just outside a ~1 m posterior patch) forces a
+    resample-move too.
+
+    Parameters
+    ----------
+    scenario : Scenario or Channel
+        Mission information (CBS, channel parameters, area). Its jammers, if
+        any, are dropped and never used.
+    n_particles : int
+        Particles per tracker P.
+    radius_prior_m, power_prior_w
+        Jammer type prior learned in training (see :class:`JammerModel`).
+    position_bounds, sinr_noise_db, outlier_prob
+        See :class:`JammerModel`.
+    jam_threshold_db : float, optional
+        Drop below the prediction that counts as jammed / unexplained;
+        ``max(6, 6 sigma)`` dB by default.
+    block_size : int
+        Observations per tracker buffered before a block update.
+    ess_threshold : float
+        Resample-move when ESS < ``ess_threshold * n_particles``.
+    n_mcmc_steps : int
+        Metropolis sweeps per move, times ``1 + log10(P / ESS)`` (more after a
+        stronger collapse).
+    discrete_move_prob : float
+        Per-step probability that a particle also proposes a new radius/power.
+    mirror_move_prob : float
+        Per-step probability that a particle proposes its reflection across a
+        mirror axis of the data (the path of a straight pass) instead of a
+        random-walk step; this keeps both modes of a mirror-ambiguous
+        posterior at their right weights.
+    spawn_min_weight : float
+        A jammed observation is explained by a tracker when at least this
+        weight of its particles predicts it.
+    explain_tolerance_m : float
+        Radius widening used in that test, so a boundary point just outside a
+        tracker's posterior goes to it (and rejuvenates it) instead of
+        spawning a duplicate.
+    defensive_prob : float
+        Weight of the defensive disk in the detection guide.
+    reach_margin_m : float
+        Extra routing distance beyond ``r_max`` + cloud extent.
+    merge_distance_m : float
+        Two trackers whose theta* are closer than this are one jammer; the
+        younger stops (it keeps its index, but leaves :meth:`estimates`,
+        routing and ``n_trackers``).
+    max_trackers : int
+        At most this many trackers (further jammed observations are counted).
+    theta_star_delta_nats : float
+        Width of the near-optimal set from which theta* is taken: the
+        particles whose A^jam exceeds the least by at most this many nats
+        (0: the least itself). The default, 1 nat, is the expected
+        log-likelihood deficit of the true (x, y) below the maximum in a
+        regular fit (Wilks: chi^2_2 / 2 has mean 1), so particles inside it
+        cannot be told from the best by the data; the gated likelihood is
+        not regular (nearly flat along an arc, steep across it), so there
+        the set is most of that arc.
+    compute_dtype : torch.dtype
+        Precision of the (particles x steps) likelihood intermediates of block
+        updates and Metropolis sweeps; float32 halves their cost and changes
+        log-likelihoods by ~1e-6 relative (sums are accumulated in float64;
+        particles, weights and the detection-time Pyro model stay float64).
+    seed : int
+        Seed of every random choice (the guide runs on a forked global RNG).
+
+    Attributes
+    ----------
+    history : list of dict
+        One record per tracker update: ``tracker``, ``step``, ``n_obs``,
+        ``ess``, ``mean`` (2,), ``cov`` (2, 2), ``theta_star``, ``resampled``,
+        ``acceptance``, ``log_evidence``.
+    n_skipped_ : int
+        Observations skipped because position or SINR was NaN/inf.
+    n_observed_ : int
+        Observations accepted.
+    n_rescues_ : int
+        Forced resample-moves after a block no particle fits.
+
+    Notes
+    -----
+    Each tracker's likelihood puts the other trackers' jammers at their
+    current theta* (a plug-in, refreshed at every block and move), so
+    overlapping disks are explained jointly; the weights of earlier blocks
+    are not revisited when another tracker's theta* moves. Jammers are
+    modelled as static and always active (the scenario's ``velocity_mps``
+    and ``active_from_step`` are not part of the hypothesis); the outlier
+    mixture (``outlier_prob``) softens such mismatch.
+
+    References
+    ----------
+    Eqs. (19) and (20): theta* = argmin_j A^jam(theta_j). With Gaussian
+    prediction and diagnostic messages of equal variance sigma^2,
+    D_KL(N(mu, sigma^2) || N(z, sigma^2)) = (mu - z)^2 / (2 sigma^2), so
+    A^jam(theta) = -log p(z_1:T | theta) - T (log sigma + log(2 pi) / 2): the
+    cumulative abnormality is the negative log-likelihood up to a constant.
+    Differences of A^jam below ~1 nat are within the noise (in a regular
+    two-parameter fit the truth itself falls 1 nat short of the best fit on
+    average), so theta* is taken among the particles within
+    ``theta_star_delta_nats`` of the least A^jam, cut to the mode (gap-split
+    along the principal axis) of the least: the member minimising the
+    importance-weighted summed distance to the others (the weighted medoid,
+    against a strided subset of at most 64 members). With
+    ``theta_star_delta_nats=0`` it is the maximum-likelihood particle.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario | Channel,
+        n_particles: int = 1000,
+        *,
+        radius_prior_m: Any = (50.0,),
+        power_prior_w: Any = (0.2, 0.5, 1.0),
+        position_bounds: Sequence[Sequence[float]] | None = None,
+        sinr_noise_db: float | None = None,
+        outlier_prob: float = 0.0,
+        jam_threshold_db: float | None = None,
+        block_size: int = 16,
+        ess_threshold: float = 0.5,
+        n_mcmc_steps: int = 8,
+        discrete_move_prob: float = 0.2,
+        mirror_move_prob: float = 0.2,
+        spawn_min_weight: float = 1e-3,
+        explain_tolerance_m: float = 3.0,
+        defensive_prob: float = 0.1,
+        reach_margin_m: float = 10.0,
+        merge_distance_m: float = 10.0,
+        max_trackers: int = 50,
+        theta_star_delta_nats: float = 1.0,
+        compute_dtype: torch.dtype = torch.float32,
+        seed: int = 0,
+    ):
+        _check_localiser_args(
+            n_particles, block_size, ess_threshold, n_mcmc_steps, defensive_prob,
+            theta_star_delta_nats, compute_dtype,
+        )
+        self.model = JammerModel(
+            scenario,
+            radius_prior_m=radius_prior_m,
+            power_prior_w=power_prior_w,
+            position_bounds=position_bounds,
+            sinr_noise_db=sinr_noise_db,
+            outlier_prob=outlier_prob,
+        )
+        self.scenario = self.model.scenario
+        self.channel = self.model.channel
+        self.n_particles = n_particles
+        sigma = self.model.sinr_noise_db
+        self.jam_threshold_db = (
+            max(6.0, 6.0 * sigma) if jam_threshold_db is None else float(jam_threshold_db)
+        )
+        self.block_size = block_size
+        self.ess_threshold = float(ess_threshold)
+        self.n_mcmc_steps = n_mcmc_steps
+        self.discrete_move_prob = float(discrete_move_prob)
+        self.mirror_move_prob = float(mirror_move_prob)
+        self.spawn_min_weight = float(spawn_min_weight)
+        self.explain_tolerance_m = float(explain_tolerance_m)
+        self.defensive_prob = float(defensive_prob)
+        self.reach_margin_m = float(reach_margin_m)
+        self.merge_distance_m = float(merge_distance_m)
+        self.max_trackers = int(max_trackers)
+        self.theta_star_delta_nats = float(theta_star_delta_nats)
+        self.compute_dtype = compute_dtype
+        self.seed = int(seed)
+        self._gen = torch.Generator().manual_seed(self.seed)
+        self._point = PointChannel(self.scenario)
+        self._noise_w = self.model.noise_w
+        self._r_max = self.model.radius_prior.upper
+        self._store = _ObservationStore()
+        self._trackers: list[_Tracker] = []
+        self.history: list[dict] = []
+        self.n_skipped_ = 0
+        self.n_observed_ = 0
+        self.n_unspawned_ = 0
+        self.n_rescues_ = 0
+        self._scale_mix = torch.tensor([0.25, 1.0, 4.0], dtype=DTYPE)
+
+    @classmethod
+    def from_world(
+        cls, world: Any, scenario: Scenario | Channel, n_particles: int = 1000, **kwargs: Any
+    ) -> JammerLocaliser:
+        """Build a localiser with the jammer-type priors a fitted world model learned.
+
+        The same priors :class:`~gdbn.inference.agent.ActiveInferenceAgent`
+        flies with (see :func:`~gdbn.inference.localisation.priors_from_world`).
+
+        Parameters
+        ----------
+        world : gdbn.models.world.WorldModel
+        scenario : Scenario or Channel
+        n_particles : int
+        **kwargs
+            Other constructor arguments (``seed``, ``block_size``, ...).
+        """
+        radii, powers = priors_from_world(world)
+        return cls(scenario, n_particles, radius_prior_m=radii, power_prior_w=powers, **kwargs)
+
+    # -- public API ----------------------------------------------------------------
+    @property
+    def n_trackers(self) -> int:
+        """Number of jammers being tracked (merged duplicates excluded)."""
+        return sum(tr.merged_into is None for tr in self._trackers)
+
+    def _active(self) -> list[int]:
+        return [k for k, tr in enumerate(self._trackers) if tr.merged_into is None]
+
+    def observe(
+        self, position_xy: Sequence[float], sinr_db: float, step: int, heading=None
+    ) -> list[dict]:
+        """Take one observation (buffered; blocks are processed internally).
+
+        Parameters
+        ----------
+        position_xy : sequence of 2 floats
+            UAV ground position of the measurement.
+        sinr_db : float
+            Measured SINR. NaN or inf observations are skipped and counted in
+            ``n_skipped_``.
+        step : int
+            Time step of the measurement.
+        heading : sequence of 2 floats, optional
+            UAV heading. Used only when this observation spawns a tracker and
+            the previous stored observation is not a usable nominal one (e.g.
+            the very first): the guide then assumes a boundary crossing one
+            ``uav.step_m`` back along it. A wrong guess costs efficiency, not
+            correctness (the guide's defensive disk covers every centre that
+            could jam this point).
+
+        Returns
+        -------
+        list of dict
+            Events: ``{"event": "spawn" | "update" | "merge" | "skip", ...}``.
+        """
+        x = float(position_xy[0])
+        y = float(position_xy[1])
+        z = float(sinr_db)
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+            self.n_skipped_ += 1
+            return [{"event": "skip", "step": int(step), "reason": "non-finite observation"}]
+        signal = self._point.signal_w(x, y)
+        nominal_db = 10.0 * math.log10(signal / self._noise_w)
+        jammed = z < nominal_db - self.jam_threshold_db
+        idx = self._store.append(x, y, z, signal, int(step), jammed)
+        self.n_observed_ += 1
+        events: list[dict] = []
+        near = []
+        for k, tr in enumerate(self._trackers):
+            if tr.merged_into is not None:
+                continue
+            dx = x - tr.centre[0]
+            dy = y - tr.centre[1]
+            if dx * dx + dy * dy <= tr.reach_m * tr.reach_m:
+                near.append(k)
+        if jammed and not any(self._explains(k, x, y, z, signal) for k in near):
+            if len(self._trackers) < self.max_trackers:
+                events.append(self._spawn(idx, int(step), heading))
+            else:
+                self.n_unspawned_ += 1
+        for k in near:
+            tr = self._trackers[k]
+            tr.pending.append(idx)
+            if len(tr.pending) >= self.block_size or jammed != tr.last_jammed:
+                events.extend(self._process(k))
+            tr.last_jammed = jammed
+        if any(e["event"] in ("spawn", "update") for e in events):
+            events.extend(self._merge())
+        return events
+
+    def flush(self) -> list[dict]:
+        """Process every buffered observation now; returns the events."""
+        events: list[dict] = []
+        for k in self._active():
+            events.extend(self._process(k))
+        if events:
+            events.extend(self._merge())
+        return events
+
+    def estimates(self, flush: bool = False) -> list[dict]:
+        """Summary of every tracker's posterior.
+
+        Parameters
+        ----------
+        flush : bool
+            Process buffered observations first (by default the estimates
+            reflect the blocks processed so far; boundary crossings are
+            always processed at once).
+
+        Returns
+        -------
+        list of dict
+            Per tracker: ``position`` [x, y], ``radius_m`` and ``power_w`` of
+            theta* (eq. 20: the medoid of the particles within
+            ``theta_star_delta_nats`` of the least A^jam);
+            ``position_mean`` and ``position_cov`` (2 x 2) of the weighted
+            posterior; ``radius_mean_m``, ``power_probs`` {value: prob} (or
+            ``power_mean_w``); ``ess``, ``weight_entropy`` (nats), ``n_obs``,
+            ``spawn_step``, ``log_evidence``, ``abnormality`` (A^jam of theta*).
+        """
+        if flush:
+            self.flush()
+        out = []
+        for k in self._active():
+            tr = self._trackers[k]
+            mean, cov = _weighted_moments(tr.jammer_xy, tr.log_weights)
+            w = torch.softmax(tr.log_weights, 0)
+            x, y, r, p = tr.theta_star
+            est = {
+                "tracker": k,
+                "position": [x, y],
+                "radius_m": r,
+                "power_w": p,
+                "position_mean": mean.tolist(),
+                "position_cov": cov.tolist(),
+                "radius_mean_m": float((w * tr.radius_m).sum()),
+                "ess": _ess(tr.log_weights),
+                "weight_entropy": _entropy(tr.log_weights),
+                "n_obs": int(len(tr.hist_idx)),
+                "spawn_step": tr.spawn_step,
+                "log_evidence": tr.log_evidence,
+                "abnormality": float(self.cumulative_abnormality(k)[tr.theta_star_index]),
+            }
+            prior = self.model.power_prior
+            if prior.kind == "discrete":
+                match = torch.isclose(tr.power_w[:, None], prior.values)
+                probs = (w[:, None] * match).sum(0)
+                est["power_probs"] = {
+                    float(v): float(q) for v, q in zip(prior.values, probs, strict=True)
+                }
+            else:
+                est["power_mean_w"] = float((w * tr.power_w).sum())
+            out.append(est)
+        return out
+
+    def posterior(self, k: int) -> tuple[dict[str, Tensor], Tensor]:
+        """Return the weighted particle posterior of tracker ``k``.
+
+        Returns
+        -------
+        jammer_particles : dict of Tensor
+            ``jammer_xy`` (P, 2), ``radius_m`` (P,), ``power_w`` (P,) (copies).
+        log_weights : Tensor of shape (P,)
+            Normalised (``logsumexp == 0``).
+        """
+        tr = self._tracker(k)
+        particles = {
+            "jammer_xy": tr.jammer_xy.clone(),
+            "radius_m": tr.radius_m.clone(),
+            "power_w": tr.power_w.clone(),
+        }
+        return particles, tr.log_weights.clone()
+
+    def cumulative_abnormality(self, k: int) -> Tensor:
+        """A^jam of eq. (19) for every particle of tracker ``k``, shape (P,).
+
+        Computed as ``-loglik - T (log sigma + log(2 pi) / 2)`` over the
+        tracker's processed history: exactly ``sum_t (mu_t - z_t)^2 / (2 sigma^2)``
+        for the pure Gaussian model (up to the outlier mixture otherwise).
+
+        References
+        ----------
+        Eq. (19).
+        """
+        tr = self._tracker(k)
+        const = math.log(self.model.sinr_noise_db) + 0.5 * LOG_2PI
+        return -tr.loglik - len(tr.hist_idx) * const
+
+    def theta_star(self, k: int) -> dict:
+        """theta* of eq. (20) for tracker ``k``: the medoid of the near-least-A^jam particles."""
+        x, y, r, p = self._tracker(k).theta_star
+        return {"position": [x, y], "radius_m": r, "power_w": p}
+
+    def posterior_modes(self, k: int, min_separation_m: float = 5.0) -> list[dict]:
+        """Split tracker ``k``'s position posterior along its principal axis at the widest gap.
+
+        Returns one mode, or two when the weighted particles leave a gap
+        wider than ``min_separation_m`` along the principal axis (the mirror
+        ambiguity of a straight pass).
+
+        Returns
+        -------
+        list of dict
+            ``position`` (weighted mean of the mode) and ``weight``.
+        """
+        tr = self._tracker(k)
+        w = torch.softmax(tr.log_weights, 0)
+        keep = w > 1e-6 / w.numel()
+        xy, w = tr.jammer_xy[keep], w[keep]
+        w = w / w.sum()
+        mean = (w[:, None] * xy).sum(0)
+        d = xy - mean
+        cov = (w[:, None, None] * d[:, :, None] * d[:, None, :]).sum(0)
+        axis = torch.linalg.eigh(cov).eigenvectors[:, -1]
+        proj = d @ axis
+        order = torch.argsort(proj)
+        gaps = proj[order][1:] - proj[order][:-1]
+        if gaps.numel() == 0 or float(gaps.max()) < min_separation_m:
+            return [{"position": mean.tolist(), "weight": 1.0}]
+        cut = int(torch.argmax(gaps))
+        modes = []
+        for part in (order[: cut + 1], order[cut + 1 :]):
+            wm = w[part]
+            modes.append(
+                {
+                    "position": ((wm[:, None] * xy[part]).sum(0) / wm.sum()).tolist(),
+                    "weight": float(wm.sum()),
+                }
+            )
+        return modes
+
+    def predicted_sinr_db(
+        self, path_xy, jammer_xy=None, radius_m=None, power_w=None
+    ) -> Tensor:
+        """Predicted SINR along a path, batched over particles x steps x jammers.
+
+        Parameters
+        ----------
+        path_xy : Tensor of shape (T, 2)
+        jammer_xy : Tensor of shape (..., J, 2), optional
+            Hypotheses; every tracker's theta* by default (J = n_trackers).
+        radius_m, power_w : Tensor of shape (..., J), optional
+
+        Returns
+        -------
+        Tensor of shape (..., T)
+        """
+        if jammer_xy is None:
+            stars = torch.tensor(
+                [self._trackers[k].theta_star for k in self._active()], dtype=DTYPE
+            )
+            stars = stars.reshape(-1, 4)
+            jammer_xy, radius_m, power_w = stars[:, :2], stars[:, 2], stars[:, 3]
+        return predicted_sinr_db(self.channel, path_xy, jammer_xy, radius_m, power_w)
+
+
+def _check_localiser_args(
+    n_particles, block_size, ess_threshold, n_mcmc_steps, defensive_prob,
+    theta_star_delta_nats, compute_dtype,
+) -> None:
+    """Refuse a bad scalar argument of :class:`JammerLocaliser`, naming it."""
+    if isinstance(n_particles, bool) or not isinstance(n_particles, int) or n_particles < 2:
+        raise LocalisationError(f"n_particles: expected an integer >= 2, got {n_particles!r}")
+    if isinstance(block_size, bool) or not isinstance(block_size, int) or block_size < 1:
+        raise LocalisationError(f"block_size: expected an integer >= 1, got {block_size!r}")
+    if not 0.0 < ess_threshold <= 1.0:
+        raise LocalisationError(
+            f"ess_threshold: expected a value in (0, 1], got {ess_threshold}"
+        )
+    if not (isinstance(n_mcmc_steps, int) and n_mcmc_steps >= 0):
+        raise LocalisationError(f"n_mcmc_steps: expected an integer >= 0, got {n_mcmc_steps!r}")
+    if not 0.0 < defensive_prob <= 1.0:
+        raise LocalisationError(
+            f"defensive_prob: expected a value in (0, 1], got {defensive_prob}"
+        )
+    if not (
+        isinstance(theta_star_delta_nats, (int, float))
+        and not isinstance(theta_star_delta_nats, bool)
+        and math.isfinite(theta_star_delta_nats)
+        and theta_star_delta_nats >= 0
+    ):
+        raise LocalisationError(
+            "theta_star_delta_nats: expected a finite value >= 0, "
+            f"got {theta_star_delta_nats!r}"
+        )
+    if compute_dtype not in (torch.float32, torch.float64):
+        raise LocalisationError(
+            f"compute_dtype: expected torch.float32 or torch.float64, got {compute_dtype!r}"
+        )
