@@ -57,15 +57,23 @@ from gdbn.inference.localisation.likelihood import predicted_sinr_db
 from gdbn.inference.localisation.localiser import JammerLocaliser
 from gdbn.inference.localisation.model import JammerModel, _no_jammers
 from gdbn.inference.localisation.particles import _near_optimal_medoid, systematic_resample
+from gdbn.inference.localisation.posterior import (
+    ImportancePosterior,
+    detection_guide,
+    importance_posterior,
+)
 from gdbn.inference.localisation.priors import DiscreteValues, priors_from_world
 from gdbn.inference.localisation.sbc import sbc, simulate_sinr
 
 __all__ = [
     "DTYPE",
     "DiscreteValues",
+    "ImportancePosterior",
     "JammerLocaliser",
     "JammerModel",
     "LocalisationError",
+    "detection_guide",
+    "importance_posterior",
     "predicted_sinr_db",
     "priors_from_world",
     "sbc",
