@@ -1,4 +1,4 @@
-"""The jammer model as a Pyro program: priors from a bundle, pyro.condition, pyro.infer.Importance."""
+"""The jammer model as a Pyro program: bundle priors, pyro.condition, pyro.infer.Importance."""
 
 import math
 
