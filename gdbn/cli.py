@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import sys
 from collections.abc import Iterator
 from pathlib import Path
@@ -301,36 +302,67 @@ def fly(
     typer.echo(json.dumps(summary, indent=2))
 
 
+def _strict_json(value):
+    """``value`` with every non-finite float replaced by None, so it prints as strict JSON."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _strict_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_strict_json(v) for v in value]
+    return value
+
+
 @app.command("diagnose")
 def diagnose(
     run: Annotated[Path, typer.Argument(help="Run record (.json) of a bai flight.")],
-    plot: Annotated[Path | None, typer.Option(help="Pair plot to write (.png).")] = None,
+    plot: Annotated[
+        Path | None,
+        typer.Option(help="Pair plot name (.png); jammer k goes to <stem>_jammer<k>.png."),
+    ] = None,
 ) -> None:
-    """Summarise a run's jammer posterior (weighted ESS, Pareto k) and write its pair plot."""
-    from gdbn.inference.diagnostics import posterior_summary, write_pair_plot
+    """Summarise a run's jammer posterior (weighted ESS, Pareto k) and write its pair plots.
+
+    Prints strict JSON, one object per jammer tracker. A number that is not
+    finite prints as null: ``pareto_k`` is null when k-hat is -inf (the
+    largest weights are equal, e.g. a resampled set: reliable), +inf (one
+    weight dominates) or undefined (fewer than 25 finite weights), and
+    ``pareto_k_status`` says which ("bounded", "dominated",
+    "too_few_weights"; "ok" for a finite k-hat). One small pair plot per
+    tracker is written beside ``--plot`` (default: beside RUN).
+    """
+    from gdbn.inference.diagnostics import (
+        pair_plot_path,
+        posterior_summary,
+        write_pair_plots,
+    )
     from gdbn.inference.records import RunRecord, RunRecordError
 
     if plot is not None:
         _check_out_file(plot, (".png",), "--plot")
     try:
         record = RunRecord.load(run)
-        record.posterior_trackers()
+        n_trackers = len(record.posterior_trackers())
     except RunRecordError as exc:
         fail(f"RUN: {exc}")
     if plot is None:
         # RUN is a readable file here, so it has a name
         plot = run.with_name(run.stem + "_pair.png")
         _check_out_file(plot, (".png",), "--plot")
+    for k in range(n_trackers):
+        if pair_plot_path(plot, k).is_dir():
+            fail(f"--plot: {str(pair_plot_path(plot, k))!r} is a directory, expected a file")
     try:
         summary = posterior_summary(record)
     except ValueError as exc:
         fail(f"RUN: {exc}")
-    typer.echo(json.dumps(summary, indent=2))
+    typer.echo(json.dumps(_strict_json(summary), indent=2, allow_nan=False))
     try:
-        write_pair_plot(record, plot)
+        written = write_pair_plots(record, plot)
     except OSError as exc:
         fail(f"--plot: cannot write {str(plot)!r}: {exc.strerror or exc}")
-    typer.echo(f"wrote {plot}")
+    for path in written:
+        typer.echo(f"wrote {path}")
 
 
 @app.command("evaluate")

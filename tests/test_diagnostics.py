@@ -31,7 +31,11 @@ def test_inference_data_has_chain_draw_dims_and_weights(tmp_path):
     post = idata.posterior
     assert post["jammer_x"].dims == ("chain", "draw", "jammer")
     assert post["jammer_x"].shape == (1, 400, 2)
-    assert idata.sample_stats["log_weight"].shape == (1, 400, 2)
+    # The particles' log-weights sit beside the equal-weight draws (issue 11:
+    # in their own group, no longer in sample_stats, which now holds each
+    # draw's source particle).
+    assert idata.weighted_posterior["log_weight"].shape == (1, 400, 2)
+    assert idata.sample_stats["particle"].shape == (1, 400, 2)
     assert "history_mean_x" in idata.constant_data
 
 
@@ -56,6 +60,10 @@ def test_gdbn_diagnose(tmp_path):
     _, path = fake_run(tmp_path)
     r = CliRunner().invoke(app, ["diagnose", str(path), "--plot", str(tmp_path / "pair.png")])
     assert r.exit_code == 0, r.output
-    assert '"pareto_k"' in r.output and (tmp_path / "pair.png").stat().st_size > 5000
+    # one pair plot per jammer tracker (fake_run has two)
+    assert '"pareto_k"' in r.output
+    for k in range(2):
+        assert (tmp_path / f"pair_jammer{k}.png").stat().st_size > 5000
+    assert not (tmp_path / "pair.png").exists()
     r = CliRunner().invoke(app, ["diagnose", str(tmp_path / "missing.json")])
     assert r.exit_code == 2 and "no such file" in r.output
