@@ -249,7 +249,7 @@ def test_model_sites_with_regions(fitted, held_out, n_samples):
     M = len(points)
     batch = () if n_samples is None else (n_samples,)
     with poutine.seed(rng_seed=0):
-        trace = poutine.trace(fitted.model).get_trace(points, n_samples=n_samples)
+        trace = poutine.trace(fitted.plan_model).get_trace(points, n_samples=n_samples)
     order = trace.nodes["_RETURN"]["value"]
     assert order.shape == batch + (M,)
     orders = order.reshape(-1, M)
@@ -275,7 +275,7 @@ def test_prefix_is_kept(fitted, held_out):
     samples = fitted.sample_orders(points, 20, seed=3, prefix=prefix)
     assert (samples[:, :4] == torch.as_tensor(prefix)).all()
     assert (samples.sort(-1).values == torch.arange(len(points))).all()
-    trace = poutine.trace(fitted.model).get_trace(points, n_samples=2, prefix=prefix)
+    trace = poutine.trace(fitted.plan_model).get_trace(points, n_samples=2, prefix=prefix)
     assert trace.nodes["region_0"]["is_observed"] and trace.nodes["edge_letter_2"]["is_observed"]
     assert not trace.nodes["region_3"]["is_observed"]
     with pytest.raises(ValueError, match="prefix must be distinct node ids"):
@@ -313,7 +313,7 @@ def test_model_samples_match_the_fitted_tables(fitted):
     # With a region set the letters still follow the table.
     points = np.random.default_rng(0).uniform(0, 1000, size=(13, 2))
     with poutine.seed(rng_seed=8):
-        trace = poutine.trace(fitted.model).get_trace(points, n_samples=n)
+        trace = poutine.trace(fitted.plan_model).get_trace(points, n_samples=n)
     letters = torch.stack([trace.nodes[f"edge_letter_{t}"]["value"] for t in range(13)], -1)
     assert transition_goodness_of_fit(fitted.gdbn_, letters)[2] > 1e-3
 
@@ -436,5 +436,5 @@ def test_pyro_global_state_is_left_alone(fitted, held_out):
     # The model declares no parameters: tracing it leaves the param store empty.
     pyro.clear_param_store()
     points, _ = held_out[0]
-    poutine.trace(fitted.model).get_trace(points, n_samples=2)
+    poutine.trace(fitted.plan_model).get_trace(points, n_samples=2)
     assert len(pyro.get_param_store()) == 0
