@@ -353,7 +353,8 @@ class PlanModel:
         # With a region set the cost is the chosen leg's: observed by construction.
         c = pyro.sample(f"cost_{t}", fn, obs=state.get("leg_cost"))
         z = state["cumulative_cost"] + c
-        state["cumulative_cost"] = pyro.deterministic(f"cumulative_cost_{t}", z)
+        # event_dim=0: the batch dims are the plates', so generate() stacks time last.
+        state["cumulative_cost"] = pyro.deterministic(f"cumulative_cost_{t}", z, event_dim=0)
 
     @staticmethod
     def _letter(t: int, fn: dist.Categorical, batch: tuple[int, ...]) -> torch.Tensor:
