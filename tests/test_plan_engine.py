@@ -8,7 +8,7 @@ import pyro.distributions as dist
 import pytest
 import torch
 from pyro import poutine
-from pyro.infer import Predictive
+from pyro.infer import Predictive, config_enumerate, infer_discrete
 from pyro.infer.inspect import get_dependencies
 
 import gdbn
@@ -144,6 +144,29 @@ def test_get_dependencies(fitted, mission):
     # The next region depends on its letter and on the regions already visited.
     assert set(deps["region_2"]) == {"region_2", "region_1", "region_0", "edge_letter_2"}
     assert set(deps["cost_2"]) == {"cost_2", "edge_letter_2"}
+
+
+def test_infer_discrete_letters_given_costs_is_viterbi(fitted):
+    # Without a region set the letters can be enumerated (time runs under the
+    # base's pyro.markov, so 200 steps stay cheap): the MAP letters given
+    # observed costs equal a hand-written Viterbi over the table and the
+    # per-letter cost Gaussians (exact, no tolerance).
+    T = 200
+    costs = fitted.generate(T, seed=4)["cost"]
+    model = infer_discrete(config_enumerate(fitted.model), first_available_dim=-2, temperature=0)
+    trace = poutine.trace(model).get_trace(T, observations=costs)
+    found = torch.stack([trace.nodes[f"edge_letter_{t}"]["value"].reshape(()) for t in range(T)])
+    emit = dist.Normal(fitted.cost_mean_, fitted.cost_var_.sqrt()).log_prob(costs.unsqueeze(-1))
+    log_p = torch.log(fitted.table_.probs_)
+    delta, back = torch.log(fitted.table_.initial_probs_) + emit[0], []
+    for t in range(1, T):
+        best = (delta.unsqueeze(-1) + log_p).max(0)
+        back.append(best.indices)
+        delta = best.values + emit[t]
+    path = [int(delta.argmax())]
+    for idx in reversed(back):
+        path.append(int(idx[path[-1]]))
+    assert found.tolist() == path[::-1]
 
 
 # ------------------------------------------------- scoring on the base's filter

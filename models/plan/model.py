@@ -35,7 +35,6 @@ from pyro import poutine
 from pyro.poutine.runtime import get_plates
 
 from gdbn._checks import check_scalar
-from gdbn.base import GDBN
 from gdbn.models.plan.features import DTYPE, as_points, cost_matrix, mission_scale, step_features
 
 __all__ = ["Mission", "PlanModel", "plate_shape"]
@@ -144,6 +143,11 @@ class PlanModel:
             nodes as a list of LongTensors of shape batch.
         """
         self._check_fitted()
+        if n_steps is not None and not isinstance(n_steps, numbers.Integral):
+            raise TypeError(
+                f"n_steps must be an int; got {type(n_steps).__name__} (to sample plans on a "
+                "region set call plan_model(points_xy, ...) or pass context={'points_xy': ...})"
+            )
         ctx = dict(context or {})
         families = dict(data or {})
         if observations is not None:
@@ -164,7 +168,7 @@ class PlanModel:
                 )
         elif n_steps is None:
             raise ValueError("n_steps must be given when points_xy is not; got None")
-        return GDBN.model(self, n_steps, n_samples=n_samples, data=families, context=ctx)
+        return super().model(n_steps, n_samples=n_samples, data=families, context=ctx)
 
     def plan_model(
         self,
@@ -359,8 +363,10 @@ class PlanModel:
     @staticmethod
     def _letter(t: int, fn: dist.Categorical, batch: tuple[int, ...]) -> torch.Tensor:
         # A conditioned letter arrives as a float scalar (the base's NaN-marked
-        # data rows); the levels index tables with it, so make it a LongTensor.
-        return pyro.sample(f"edge_letter_{t}", fn).to(torch.int64).expand(batch)
+        # data rows); the levels index tables with it, so make it a LongTensor
+        # of the plates' shape (or wider: enumeration adds dims on the left).
+        e = pyro.sample(f"edge_letter_{t}", fn).to(torch.int64)
+        return e.expand(torch.broadcast_shapes(e.shape, batch))
 
     def _region(self, state: dict[str, Any], t: int) -> None:
         mission, batch = state["mission"], state["batch"]
