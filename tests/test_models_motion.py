@@ -163,7 +163,7 @@ def test_model_sites_and_shapes(fitted, n_samples):
     sites = {
         name: node
         for name, node in trace.nodes.items()
-        if node["type"] == "sample" and name != "samples"
+        if node["type"] == "sample" and name != "sequences"  # the base's plate
     }
     assert sorted(sites) == sorted(expected)
     for name, shape in expected.items():
