@@ -535,8 +535,9 @@ class MotionDictionary(FittingMixin, CandidatesMixin, ExecutionMixin, GDBN):
         return {
             "j": state["j"],
             "word": state["word"],
-            "letters": torch.stack(state["letters"], -1),
-            "x": torch.stack(state["positions"], -2),
+            # Observed sites hold their (unbatched) data: broadcast to the batch.
+            "letters": torch.stack(torch.broadcast_tensors(*state["letters"]), -1),
+            "x": torch.stack(torch.broadcast_tensors(*state["positions"]), -2),
         }
 
     def _call_inputs(self, n_steps, token, positions, n_samples, data, context) -> tuple:
@@ -576,7 +577,9 @@ class MotionDictionary(FittingMixin, CandidatesMixin, ExecutionMixin, GDBN):
             As :meth:`model`.
         """
         check_scalar(seed, "seed", numbers.Integral, low=0)
-        with poutine.seed(rng_seed=int(seed)):
+        # block(): a handler on the stack, so an observed token is not
+        # "observed outside of inference" (Pyro's warning); it hides nothing here.
+        with poutine.seed(rng_seed=int(seed)), poutine.block():
             return self.model(n_steps, token=token, n_samples=n_samples)
 
     def __repr__(self) -> str:
