@@ -1,0 +1,467 @@
+"""Dictionary 3, the fitted estimator: signal letters, jammer indicator, jamming detection.
+
+This module owns :class:`SignalDictionary`: a
+:class:`~gdbn.models.signal.model.SignalJammerGDBN` (so a :class:`gdbn.GDBN`
+whose Pyro model is ``J_t -> letter_t -> x_t -> z_t``) that fits itself on a
+demonstration dataset (:meth:`SignalDictionary.fit_dataset`, with the
+calibration of the detection threshold on held-out nominal streams), builds
+streaming detectors, scores batches of streams and evaluates detection, and
+saves and restores itself (``state_dict`` / ``from_state_dict``).
+
+References
+----------
+Krayani et al., Section III-A/B (Dictionary 3, Fig. 4(c)), eq. (18);
+``docs/design.md``, "Architecture".
+"""
+
+from __future__ import annotations
+
+import json
+import numbers
+import time
+from typing import Any
+
+import numpy as np
+import torch
+
+from gdbn._checks import check_is_fitted, check_scalar
+from gdbn.models.signal.calibration import calibrate_threshold
+from gdbn.models.signal.detector import SignalDetector
+from gdbn.models.signal.evaluation import evaluate_detection, pad_streams, split_streams
+from gdbn.models.signal.features import signal_features
+from gdbn.models.signal.filtering import DetectionBlock, initial_state, run_filter
+from gdbn.models.signal.letters import SignalGDBN
+from gdbn.models.signal.model import SignalJammerGDBN
+from gdbn.models.signal.state import DICT_PARAMS, GDBN_PARAMS, KIND, restore_gdbn, state_arrays
+
+__all__ = ["SignalDictionary"]
+
+_COLUMNS = ["mission_id", "hypothesis", "sinr_db", "jammed"]
+
+
+class SignalDictionary(SignalJammerGDBN):
+    """Dictionary 3: signal letters, jammer indicator and jamming detection.
+
+    Parameters
+    ----------
+    max_nominal_letters, max_jammed_letters, max_transition_letters : int
+        Vocabulary sizes (see :class:`SignalGDBN`).
+    vocabulary_params : dict, optional
+        Extra growing-neural-gas parameters.
+    concentration : float
+        Dirichlet prior of the letter tables (within their support).
+    jammer_concentration : float
+        Dirichlet prior of ``P(J_t | J_{t-1})``.
+    max_vocabulary_samples : int
+        Samples per kind seen by the growing neural gas.
+    sinr_noise_db : float, optional
+        SINR measurement noise; read from the dataset's scenarios if omitted.
+    false_alarm_per_km : float
+        Target false-detection rate on jammer-free flight, per km.
+    persistence : int
+        ``k`` consecutive abnormal steps make a detection.
+    calibration_fraction : float
+        Share of the missions held out of training to calibrate the threshold.
+    max_calibration_missions : int
+        Cap on the held-out missions.
+    diagnostic_power : float
+        ``n`` of the diagnostic message ``lambda proportional to D_B^-n``.
+    reg_covar : float
+        Diagonal regularisation of the covariances.
+    random_state : int
+        Seed of the split, the subsampling and the vocabularies.
+
+    Attributes
+    ----------
+    gdbn_ : SignalGDBN
+        The fitted letter level; its level parameters (``letter_means_``,
+        ``table_``, ``jammer_transition_``, ...) read as this dictionary's own.
+    threshold_ : float
+        Calibrated detection threshold on ``A_t^sig``.
+    calibration_ : dict
+        How it was calibrated (method, km, onsets, missions).
+    train_missions_, calibration_missions_ : list of int
+        The split.
+    sinr_noise_db_ : float
+    step_m_ : float
+        Trajectory step (m); a km is ``1000 / step_m_`` steps.
+
+    References
+    ----------
+    Krayani et al., Section III-A/B (Dictionary 3, Fig. 4(c)), eq. (18).
+    """
+
+    def __init__(
+        self,
+        *,
+        max_nominal_letters: int = 12,
+        max_jammed_letters: int = 8,
+        max_transition_letters: int = 3,
+        vocabulary_params: dict[str, Any] | None = None,
+        concentration: float = 1.0,
+        jammer_concentration: float = 1.0,
+        max_vocabulary_samples: int = 20000,
+        sinr_noise_db: float | None = None,
+        false_alarm_per_km: float = 0.05,
+        persistence: int = 2,
+        calibration_fraction: float = 0.2,
+        max_calibration_missions: int = 200,
+        diagnostic_power: float = 3.0,
+        reg_covar: float = 1e-6,
+        random_state: int = 0,
+    ):
+        super().__init__(
+            max_letters=max_nominal_letters + max_jammed_letters + 2 * max_transition_letters,
+            vocabulary_params=vocabulary_params,
+            concentration=concentration,
+            durations=False,
+            reg_covar=reg_covar,
+            random_state=random_state,
+        )
+        self.max_nominal_letters = max_nominal_letters
+        self.max_jammed_letters = max_jammed_letters
+        self.max_transition_letters = max_transition_letters
+        self.vocabulary_params = vocabulary_params
+        self.concentration = concentration
+        self.jammer_concentration = jammer_concentration
+        self.max_vocabulary_samples = max_vocabulary_samples
+        self.sinr_noise_db = sinr_noise_db
+        self.false_alarm_per_km = false_alarm_per_km
+        self.persistence = persistence
+        self.calibration_fraction = calibration_fraction
+        self.max_calibration_missions = max_calibration_missions
+        self.diagnostic_power = diagnostic_power
+        self.reg_covar = reg_covar
+        self.random_state = random_state
+
+    # ------------------------------------------------------------- fitting
+
+    # ------------------------------------------------------------- fitting
+
+    def _make_gdbn(self, sinr_noise_db: float) -> SignalGDBN:
+        params = {k: getattr(self, k) for k in GDBN_PARAMS}
+        return SignalGDBN(sinr_noise_db=sinr_noise_db, **params)
+
+    def _validate_params(self) -> None:
+        check_scalar(
+            self.false_alarm_per_km, "false_alarm_per_km", numbers.Real, low=0.0, include_low=False
+        )
+        check_scalar(self.persistence, "persistence", numbers.Integral, low=1)
+        check_scalar(
+            self.calibration_fraction,
+            "calibration_fraction",
+            numbers.Real,
+            low=0.0,
+            high=1.0,
+            include_low=False,
+            include_high=False,
+        )
+        check_scalar(
+            self.max_calibration_missions, "max_calibration_missions", numbers.Integral, low=1
+        )
+        check_scalar(
+            self.diagnostic_power, "diagnostic_power", numbers.Real, low=0.0, include_low=False
+        )
+        if self.sinr_noise_db is not None:
+            check_scalar(
+                self.sinr_noise_db, "sinr_noise_db", numbers.Real, low=0.0, include_low=False
+            )
+
+    def fit(self, sequences: Any, letters: Any = None) -> SignalDictionary:
+        """Fit the letter level on ``[sinr_db, jammed]`` streams (no threshold calibration).
+
+        Parameters
+        ----------
+        sequences : list of array-like of shape (T_k, 2)
+            ``[sinr_db, jammed]`` streams, as :meth:`SignalGDBN.fit` takes.
+        letters : None
+            Not supported (see :meth:`SignalGDBN.fit`).
+
+        Returns
+        -------
+        SignalDictionary
+            ``self`` with ``gdbn_`` fitted; ``threshold_`` is only set by
+            :meth:`fit_dataset`, so pass a threshold to :meth:`detector`.
+        """
+        self._validate_params()
+        self.sinr_noise_db_ = float(1.0 if self.sinr_noise_db is None else self.sinr_noise_db)
+        self.gdbn_ = self._make_gdbn(self.sinr_noise_db_).fit(sequences, letters)
+        return self
+
+    def fit_dataset(self, dataset: Any, mission_ids: Any = None) -> SignalDictionary:
+        """Fit on a demonstration dataset and calibrate the detection threshold.
+
+        The missions (all, or ``mission_ids``) are split with ``random_state``:
+        ``calibration_fraction`` of them (at most ``max_calibration_missions``)
+        are held out, the rest train the GDBN on both hypotheses' streams:
+        ``P_0`` counts the steps with ``J_t = 0`` (the H1 flights, the H0
+        flights outside the disks, the exits), ``P_1`` the steps with
+        ``J_t = 1`` (the H0 flights inside the disks, entries included), and
+        ``P(J_t | J_{t-1})`` the H0 streams only (the nominal flights that
+        meet the jammers; the H1 expert avoids them). The threshold is then
+        calibrated with :func:`calibrate_threshold` on the held-out missions'
+        jammer-free streams (their H1 flights, and any stream with no jammed
+        step) so that ``false_alarm_per_km`` bounds the false-detection rate
+        with 90% confidence.
+
+        Parameters
+        ----------
+        dataset : gdbn.datasets.storage.Dataset
+        mission_ids : array-like of int, optional
+            Missions to use (e.g. a training split).
+
+        Returns
+        -------
+        SignalDictionary
+            ``self``, fitted.
+        """
+        self._validate_params()
+        t0 = time.perf_counter()
+        self._validate_params()
+        t0 = time.perf_counter()
+        steps = dataset.steps(columns=_COLUMNS)
+        col = {name: steps.column(name).to_numpy() for name in _COLUMNS}
+        train_ids, cal_ids = self._split_missions(col["mission_id"].astype(np.int64), mission_ids)
+        sinr_noise_db, step_m = self._scenario_constants(dataset)
+        self.sinr_noise_db_ = float(
+            sinr_noise_db if self.sinr_noise_db is None else self.sinr_noise_db
+        )
+        self.step_m_ = float(step_m)
+        self.gdbn_ = self._fit_streams(col, train_ids)
+        self.fit_seconds_ = time.perf_counter() - t0
+        self._calibrate(col, cal_ids)
+        self.train_missions_ = train_ids.tolist()
+        self.calibration_missions_ = cal_ids.tolist()
+        self.total_fit_seconds_ = time.perf_counter() - t0
+        return self
+
+    def _split_missions(self, mid: np.ndarray, mission_ids: Any) -> tuple[np.ndarray, np.ndarray]:
+        # Training and calibration missions, seeded by random_state.
+        all_ids = np.unique(mid)
+        ids = all_ids if mission_ids is None else np.unique(np.asarray(mission_ids, np.int64))
+        unknown = np.setdiff1d(ids, all_ids)
+        if unknown.size:
+            raise ValueError(
+                "mission_ids must be missions of the dataset; got unknown ids "
+                f"{unknown[:5].tolist()}"
+            )
+        if len(ids) < 2:
+            raise ValueError(
+                f"mission_ids must hold at least 2 missions (training and calibration); got "
+                f"{len(ids)}"
+            )
+        rng = np.random.default_rng([int(self.random_state), 3])
+        n_cal = int(round(self.calibration_fraction * len(ids)))
+        n_cal = min(max(n_cal, 1), int(self.max_calibration_missions), len(ids) - 1)
+        perm = rng.permutation(len(ids))
+        return np.sort(ids[perm[n_cal:]]), np.sort(ids[perm[:n_cal]])
+
+    def _fit_streams(self, col: dict[str, np.ndarray], train_ids: np.ndarray) -> SignalGDBN:
+        # Both hypotheses' streams of the training missions; P(J_t | J_{t-1})
+        # from the H0 streams only.
+        mid = col["mission_id"].astype(np.int64)
+        keep = np.isin(mid, train_ids)
+        hyp = col["hypothesis"][keep].astype(np.int64)
+        key = mid[keep] * 2 + hyp
+        # Rows are ordered by (mission, hypothesis, step): a stream starts
+        # where the key changes; dGamma is the dataset's dsinr_db (0 at step 0).
+        first = np.ones(len(key), dtype=bool)
+        first[1:] = key[1:] != key[:-1]
+        gamma = col["sinr_db"][keep].astype(np.float64)
+        dgamma = np.zeros_like(gamma)
+        dgamma[1:] = np.diff(gamma)
+        dgamma[first] = 0.0
+        X = np.stack([gamma, dgamma], axis=-1)
+        jammed = col["jammed"][keep].astype(bool)
+        g = self._make_gdbn(self.sinr_noise_db_)
+        return g.fit_arrays(X, jammed, first, jammer_rows=hyp == 0)
+
+    def _calibrate(self, col: dict[str, np.ndarray], cal_ids: np.ndarray) -> None:
+        # Held-out jammer-free streams, padded with NaN into one batch.
+        mid = col["mission_id"].astype(np.int64)
+        cal = np.isin(mid, cal_ids)
+        key = mid[cal] * 2 + col["hypothesis"][cal].astype(np.int64)
+        sinr = col["sinr_db"][cal].astype(np.float64)
+        jam = col["jammed"][cal].astype(bool)
+        nominal = [s for s, j in split_streams(key, sinr, jam) if not j.any()]
+        if not nominal:
+            raise ValueError("the calibration missions have no jammer-free stream to calibrate on")
+        self.threshold_ = float("nan")
+        abnormality = self.score(pad_streams(nominal)).abnormality
+        km = sum(len(s) for s in nominal) * self.step_m_ / 1000.0
+        calib = calibrate_threshold(abnormality, self.persistence, self.false_alarm_per_km, km)
+        calib.update(n_streams=len(nominal), n_missions=len(cal_ids))
+        self.threshold_ = calib["threshold"]
+        self.calibration_ = calib
+
+    @staticmethod
+    def _scenario_constants(dataset: Any) -> tuple[float, float]:
+        # The measurement noise and the step length of the dataset's scenarios
+        # (the generator gives every mission the same ones).
+        table = dataset.missions(columns=["scenario_json"])
+        scen = json.loads(table.column("scenario_json")[0].as_py())
+        noise = float(scen.get("channel", {}).get("sinr_noise_db", 1.0))
+        step = float(scen.get("uav", {}).get("step_m", 1.0))
+        return noise, step
+
+    # --------------------------------------------------------------- state
+
+    # --------------------------------------------------------------- state
+
+    def state_dict(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+        """All fitted arrays and the JSON configuration.
+
+        Returns
+        -------
+        arrays : dict of str to Tensor
+            ``letter_means`` (K, 2), ``letter_covs`` (K, 2, 2), ``letter_counts``
+            (K,), ``letter_kinds`` (K,), ``transition_counts`` (2, K, K),
+            ``initial_counts`` (2, K), ``jammer_counts`` (2, 2),
+            ``jammer_initial_counts`` (2,), ``drift`` (K, 2), ``process_cov``,
+            ``observation_cov`` (2, 2) and ``threshold`` (1,). The tables are
+            rebuilt from the counts.
+        config : dict
+            Constructor parameters and fitted scalars (``sinr_noise_db_``,
+            ``step_m_``, the calibration record, the split).
+        """
+        check_is_fitted(self, ["gdbn_", "threshold_"])
+        config = {
+            "kind": KIND,
+            "params": {k: getattr(self, k) for k in DICT_PARAMS},
+            "sinr_noise_db_": self.sinr_noise_db_,
+            "step_m_": self.step_m_,
+            "calibration_": self.calibration_,
+            "train_missions_": list(self.train_missions_),
+            "calibration_missions_": list(self.calibration_missions_),
+        }
+        return state_arrays(self.gdbn_, self.threshold_), config
+
+    @classmethod
+    def from_state_dict(cls, arrays: dict[str, Any], config: dict[str, Any]) -> SignalDictionary:
+        """Rebuild a fitted dictionary from :meth:`state_dict` output.
+
+        Parameters
+        ----------
+        arrays : dict of str to Tensor
+        config : dict
+
+        Returns
+        -------
+        SignalDictionary
+        """
+        gdbn_model = restore_gdbn(arrays, config, float(config.get("sinr_noise_db_", "nan")))
+        self = cls(**config["params"])
+        self.sinr_noise_db_ = float(config["sinr_noise_db_"])
+        self.step_m_ = float(config["step_m_"])
+        self.gdbn_ = gdbn_model
+        self.threshold_ = float(torch.as_tensor(arrays["threshold"]).reshape(-1)[0])
+        self.calibration_ = config["calibration_"]
+        self.train_missions_ = list(config["train_missions_"])
+        self.calibration_missions_ = list(config["calibration_missions_"])
+        return self
+
+    # -------------------------------------------------------------- queries
+
+    def features(self, sinr_db: Any) -> torch.Tensor:
+        """``[Gamma_t, dGamma_t]`` of a SINR stream, Tensor of shape (T, 2)."""
+        return torch.from_numpy(signal_features(sinr_db))
+
+    def diagnostic_message(self, observations: Any) -> torch.Tensor:
+        """``lambda(S)`` of generalized observations (..., 2), shape (..., K)."""
+        check_is_fitted(self, ["gdbn_"])
+        return self.gdbn_.diagnostic_message(observations, self.diagnostic_power)
+
+    def detector(
+        self,
+        threshold: float | None = None,
+        persistence: int | None = None,
+        *,
+        n_particles: int | None = None,
+        seed: int = 0,
+    ) -> SignalDetector:
+        """Build a fresh streaming detector.
+
+        Parameters
+        ----------
+        threshold : float, optional
+            Defaults to the calibrated ``threshold_``.
+        persistence : int, optional
+            Defaults to ``persistence``.
+        n_particles : int, optional
+            Accepted for the interface of particle detectors and only
+            validated: the detector filters the letter level exactly (the
+            limit of infinitely many particles), at a cost independent of it.
+        seed : int
+            Accepted likewise: the exact detector is deterministic.
+
+        Returns
+        -------
+        SignalDetector
+        """
+        check_is_fitted(self, ["gdbn_"] if threshold is not None else ["gdbn_", "threshold_"])
+        if n_particles is not None:
+            check_scalar(n_particles, "n_particles", numbers.Integral, low=1)
+        check_scalar(seed, "seed", numbers.Integral, low=0)
+        return SignalDetector(
+            self.gdbn_,
+            self.threshold_ if threshold is None else threshold,
+            self.persistence if persistence is None else persistence,
+            self.diagnostic_power,
+        )
+
+    def score(self, sinr_db: Any, threshold: float | None = None) -> DetectionBlock:
+        """Run the detector over many streams at once (batched along streams).
+
+        Parameters
+        ----------
+        sinr_db : array-like of shape (T,) or (B, T)
+            SINR streams, NaN-padded to a common length (NaN = dropout).
+        threshold : float, optional
+            Defaults to ``threshold_``.
+
+        Returns
+        -------
+        DetectionBlock
+            Fields of the input's shape; identical to stepping a
+            :class:`SignalDetector` through each stream.
+        """
+        check_is_fitted(self, ["gdbn_"])
+        g = np.asarray(sinr_db, dtype=np.float64)
+        single = g.ndim == 1
+        g = np.atleast_2d(g)
+        if g.ndim != 2:
+            raise ValueError(f"sinr_db must have shape (T,) or (B, T); got {np.shape(sinr_db)}")
+        thr = getattr(self, "threshold_", float("nan")) if threshold is None else threshold
+        core = self.gdbn_._core(self.diagnostic_power)
+        parts = []
+        # Groups of streams bound the work arrays (streams x 256 steps x K).
+        for start in range(0, g.shape[0], 256):
+            rows = g[start : start + 256]
+            block, _ = run_filter(
+                core, initial_state(core, rows.shape[0]), rows, float(thr), int(self.persistence)
+            )
+            parts.append(block)
+        block = DetectionBlock(*(np.concatenate(f, axis=0) for f in zip(*parts, strict=True)))
+        return DetectionBlock(*(a[0] for a in block)) if single else block
+
+    def evaluate(self, dataset: Any, mission_ids: Any = None) -> dict[str, Any]:
+        """Measure detection on (held-out) missions of a dataset.
+
+        See :func:`~gdbn.models.signal.evaluation.evaluate_detection` for the
+        figures (AUCs on the H1 legs, delays, false detections per km).
+
+        Parameters
+        ----------
+        dataset : gdbn.datasets.storage.Dataset
+        mission_ids : array-like of int, optional
+
+        Returns
+        -------
+        dict
+        """
+        check_is_fitted(self, ["gdbn_", "threshold_"])
+        return evaluate_detection(self, dataset, mission_ids)
+
+    def __repr__(self) -> str:
+        K = getattr(getattr(self, "gdbn_", None), "n_letters_", None)
+        return f"{type(self).__name__}(n_letters_={K}, persistence={self.persistence})"
