@@ -482,3 +482,24 @@ def test_detection_on_heldout_missions(fitted, heldout_dataset):
     cal = fitted.calibration_
     assert cal["n_streams"] >= 8 and cal["method"] in ("empirical", "tail")
     assert math.isfinite(fitted.threshold_)
+
+
+def test_auc_is_sklearns_roc_auc_with_missing_scores_lowest():
+    from gdbn.models.signal.evaluation import auc
+
+    rng = np.random.default_rng(0)
+    for trial in range(20):
+        n = int(rng.integers(20, 400))
+        # Rounded scores make ties; NaN / inf are missing steps (ranked lowest).
+        score = np.round(rng.normal(size=n), 1)
+        label = rng.random(n) < rng.uniform(0.1, 0.9)
+        score[rng.random(n) < 0.1] = np.nan
+        score[rng.random(n) < 0.02] = np.inf
+        # The Mann-Whitney statistic with average ranks (the former hand-written
+        # _auc): U / (n1 n0), missing scores at -inf.
+        ranked = np.where(np.isfinite(score), score, -np.inf)
+        u = stats.mannwhitneyu(ranked[label], ranked[~label]).statistic
+        want = u / (label.sum() * (~label).sum())
+        # Rounding only: both sum the same ranks in a different order.
+        assert abs(auc(score, label) - want) < 1e-12, trial
+    assert math.isnan(auc(np.arange(5.0), np.ones(5, dtype=bool)))
