@@ -18,6 +18,8 @@ detection threshold for 0.05 false detections per km) and reports:
 - ``speed``: microseconds per ``SignalDetector.step`` and per step of
   ``step_block`` (blocks of 100), and for comparison the framework's Markov
   jump particle filter step at 1000 and 100 particles on the same GDBN;
+- ``enumeration``: seconds of ``TraceEnum_ELBO`` and of ``infer_discrete``
+  (MAP) enumerating ``J_t`` and the letters of a 200-step trace of the model;
 - ``targets``: the done-when figures (AUC >= 0.99, fit <= 15 s at K = 1000,
   false detections <= 0.1 per km, detector step well under 0.5 ms).
 
@@ -59,6 +61,29 @@ def _per_step_us(fn, n: int) -> float:
     t0 = time.perf_counter()
     fn()
     return (time.perf_counter() - t0) / n * 1e6
+
+
+def _enumeration(signal, T: int = 200) -> dict:
+    # Pyro's exact enumeration of J_t and the letters of a T-step trace of the
+    # model (x_t and z_t observed), as tests/test_signal_dictionary_pyro.py runs it.
+    from pyro import poutine
+    from pyro.infer import TraceEnum_ELBO, config_enumerate, infer_discrete
+
+    s = signal.generate(T, seed=0)
+    model = config_enumerate(lambda: signal.model(T, s["z"], data={"x": s["x"]}), "parallel")
+    t0 = time.perf_counter()
+    loss = TraceEnum_ELBO(max_plate_nesting=0).loss(model, lambda: None)
+    t1 = time.perf_counter()
+    trace = poutine.trace(infer_discrete(model, first_available_dim=-1, temperature=0)).get_trace()
+    t2 = time.perf_counter()
+    J = torch.stack([trace.nodes[f"J_{t}"]["value"] for t in range(T)])
+    return {
+        "steps": T,
+        "trace_enum_loss_s": round(t1 - t0, 2),
+        "infer_discrete_map_s": round(t2 - t1, 2),
+        "log_evidence": float(-loss),
+        "map_J_agreement": float((J == s["J"]).double().mean()),
+    }
 
 
 def run(quick: bool = False) -> dict:
@@ -129,6 +154,7 @@ def run(quick: bool = False) -> dict:
 
             speed[f"mjpf_{n}_particles_step_us"] = round(_per_step_us(loop, len(z)), 1)
         out["speed"] = speed
+        out["enumeration"] = _enumeration(signal)
 
     h = out["heldout"]
     out["targets"] = {
