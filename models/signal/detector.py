@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 import numbers
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
@@ -30,13 +30,9 @@ from gdbn.models.signal.filtering import (
     run_filter,
     update_belief,
 )
-
-if TYPE_CHECKING:
-    from gdbn.models.signal.letters import SignalGDBN
+from gdbn.models.signal.letters import FITTED, SignalGDBN
 
 __all__ = ["SignalDetector"]
-
-_FITTED = ("table_", "letter_means_", "letter_tables_", "jammer_transition_")
 
 
 class SignalDetector:
@@ -101,7 +97,7 @@ class SignalDetector:
         persistence: int = 2,
         diagnostic_power: float = 3.0,
     ):
-        check_is_fitted(gdbn_model, _FITTED)
+        check_is_fitted(gdbn_model, FITTED)
         check_scalar(threshold, "threshold", numbers.Real)
         check_scalar(persistence, "persistence", numbers.Integral, low=1)
         self.threshold = float(threshold)

@@ -42,6 +42,13 @@ _COLUMNS = ["mission_id", "hypothesis", "sinr_db", "jammed"]
 class SignalDictionary(SignalJammerGDBN):
     """Dictionary 3: signal letters, jammer indicator and jamming detection.
 
+    A :class:`gdbn.GDBN`: its Pyro model (:meth:`model`, :meth:`generate`,
+    the base's) has the sites ``J_t``, ``letter_t``, ``x_t``, ``z_t`` of
+    :class:`~gdbn.models.signal.model.SignalJammerGDBN`; the base's
+    :meth:`filter` / :meth:`abnormality` run the Markov jump particle filter
+    on its letter chain, and :meth:`detector` / :meth:`score` the exact
+    forward filter of its collapsed model.
+
     Parameters
     ----------
     max_nominal_letters, max_jammed_letters, max_transition_letters : int
@@ -136,8 +143,6 @@ class SignalDictionary(SignalJammerGDBN):
 
     # ------------------------------------------------------------- fitting
 
-    # ------------------------------------------------------------- fitting
-
     def _make_gdbn(self, sinr_noise_db: float) -> SignalGDBN:
         params = {k: getattr(self, k) for k in GDBN_PARAMS}
         return SignalGDBN(sinr_noise_db=sinr_noise_db, **params)
@@ -180,8 +185,9 @@ class SignalDictionary(SignalJammerGDBN):
         Returns
         -------
         SignalDictionary
-            ``self`` with ``gdbn_`` fitted; ``threshold_`` is only set by
-            :meth:`fit_dataset`, so pass a threshold to :meth:`detector`.
+            ``self`` with ``gdbn_`` fitted (``sinr_noise_db`` defaults to 1 dB
+            here); ``threshold_`` is only set by :meth:`fit_dataset`, so pass a
+            threshold to :meth:`detector`.
         """
         self._validate_params()
         self.sinr_noise_db_ = float(1.0 if self.sinr_noise_db is None else self.sinr_noise_db)
