@@ -1,5 +1,6 @@
 """Dictionary 3 (gdbn.models.signal): vocabulary, tables, Pyro model, detector."""
 
+import inspect
 import math
 
 import numpy as np
@@ -503,3 +504,39 @@ def test_auc_is_sklearns_roc_auc_with_missing_scores_lowest():
         # Rounding only: both sum the same ranks in a different order.
         assert abs(auc(score, label) - want) < 1e-12, trial
     assert math.isnan(auc(np.arange(5.0), np.ones(5, dtype=bool)))
+
+
+def test_state_dict_format_is_the_bundle_format(fitted):
+    # Bundles saved before the package split must keep loading through
+    # WorldModel.load: the array names and config keys are pinned.
+    arrays, config = fitted.state_dict()
+    assert sorted(arrays) == sorted(
+        [
+            "letter_means",
+            "letter_covs",
+            "letter_counts",
+            "letter_kinds",
+            "transition_counts",
+            "initial_counts",
+            "jammer_counts",
+            "jammer_initial_counts",
+            "drift",
+            "process_cov",
+            "observation_cov",
+            "threshold",
+        ]
+    )
+    assert config["kind"] == "signal_dictionary"
+    assert sorted(config) == sorted(
+        [
+            "kind",
+            "params",
+            "sinr_noise_db_",
+            "step_m_",
+            "calibration_",
+            "train_missions_",
+            "calibration_missions_",
+        ]
+    )
+    init = inspect.signature(SignalDictionary.__init__).parameters
+    assert sorted(config["params"]) == sorted(k for k in init if k != "self")
