@@ -141,6 +141,24 @@ def test_get_dependencies_is_fig_4c(fitted):
     assert {k: set(v) for k, v in deps.items()} == want
 
 
+def test_levels_without_the_jammer_are_the_letter_chain(fitted):
+    # A filter that tracks letters only (no "J" in its state) gets the
+    # marginal letter chain, J summed out: the letter-level GDBN's table.
+    g = fitted.gdbn_
+    prev = torch.arange(fitted.n_letters_)
+    # (Categorical renormalises its probs: equal up to rounding.)
+    assert torch.allclose(fitted.letter_dist({"letter": prev}).probs, g.table_.probs_, atol=1e-15)
+    assert torch.allclose(fitted.initial_letter_dist({}).probs, g.table_.initial_probs_, atol=1e-15)
+    # With J_t: P(S_t | S_{t-1}, J_t), and summing over J_t | J(S_{t-1}) gives it back.
+    J_prev = g.letter_jammed_.long()
+    mixed = sum(
+        g.jammer_transition_[J_prev, j, None]
+        * fitted.letter_dist({"J": torch.full_like(prev, j), "letter": prev}).probs
+        for j in (0, 1)
+    )
+    assert torch.allclose(mixed, g.table_.probs_, atol=1e-12)
+
+
 # ------------------------------------------- the detector is exact on the model
 
 

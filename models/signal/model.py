@@ -172,14 +172,21 @@ class SignalJammerGDBN(GDBN):
         return dist.Categorical(probs=self.jammer_transition_[state["J"]])
 
     def initial_letter_dist(self, state: dict[str, torch.Tensor] | None = None) -> dist.Categorical:
-        """``P(S_0 | J_0)``; the marginal ``P(S_0)`` of the letter chain without ``state``."""
-        if state is None:
+        """``P(S_0 | J_0)``, or the letter chain's marginal ``P(S_0)`` without ``state["J"]``."""
+        if state is None or "J" not in state:
             return super().initial_letter_dist()
         check_is_fitted(self, ("letter_initial_",))
         return dist.Categorical(probs=self.letter_initial_[state["J"]])
 
     def letter_dist(self, state: dict[str, torch.Tensor]) -> dist.Categorical:
-        """``P_{J_t}(S_t | S_{t-1})``; ``state`` holds ``J_t`` (``"J"``) and ``S_{t-1}``."""
+        """``P_{J_t}(S_t | S_{t-1})``; ``state`` holds ``J_t`` (``"J"``) and ``S_{t-1}``.
+
+        Without ``state["J"]`` (a filter that tracks letters only) this is the
+        letter chain's ``P(S_t | S_{t-1}) = sum_j P(j | J(S_{t-1})) P_j(S_t | S_{t-1})``,
+        ``table_``: ``J_t`` is a function of ``S_t``, so summing it out is exact.
+        """
+        if "J" not in state:
+            return super().letter_dist(state)
         check_is_fitted(self, ("letter_tables_",))
         return dist.Categorical(probs=self.letter_tables_[state["J"], state["letter"]])
 
