@@ -12,11 +12,12 @@ from gdbn.transitions import TransitionTable
 
 
 def expected_failed_checks(estimator):
-    # GNG grows up to max_nodes letters instead of aiming at a given number
-    # of clusters: with the default 30 nodes, 50 points of 3 blobs get ~15
-    # letters and an adjusted Rand index far below the check's 0.4.
+    # GNG grows up to max_nodes letters instead of aiming at a number of
+    # clusters (it has no n_clusters for the check to set): with the default
+    # 30 nodes, the check's 50 points of 3 blobs get 28 letters, adjusted Rand
+    # index 0.09 < 0.4. With max_nodes=3 it passes (2 letters, ARI 0.57).
     if estimator.max_nodes > 3:
-        return {"check_clustering": "grows up to max_nodes letters, not 3 clusters (low ARI)"}
+        return {"check_clustering": "grows up to max_nodes=30 letters on 3 blobs: ARI 0.09 < 0.4"}
     return {}
 
 
