@@ -427,3 +427,22 @@ def test_dask_cluster_evaluation_equals_the_inline_run(tiny_run, model_dir, tmp_
         done = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=240)
     assert done.returncode == 0, done.stderr
     assert _table(out) == _table(reference)
+
+
+def test_public_names_keep_their_old_import_path():
+    # evaluation.py was split by responsibility; users and the CLI still import from it
+    import gdbn.inference.evaluation as ev
+    from gdbn.inference import evaluation_results, evaluation_suite, evaluation_summary
+
+    for module, names in (
+        (evaluation_suite, ("BUILTIN_SUITES", "POLICIES", "Q_POLICIES", "REFERENCE_POLICY",
+                            "SUITE_SCHEMA", "SEED_STRIDE", "AgentOptions", "Check",
+                            "EpisodeSpec", "PointSpec", "Suite", "EvaluationError",
+                            "load_suite", "parse_suite", "plan_tasks")),
+        (evaluation_results, ("result_schema",)),
+        (evaluation_summary, ("SUMMARY_COLUMNS", "N_BOOTSTRAP", "format_checks", "summarise",
+                              "summary_markdown")),
+    ):
+        for name in names:
+            assert getattr(ev, name) is getattr(module, name), name
+    assert set(ev.__all__) <= set(dir(ev))

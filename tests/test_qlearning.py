@@ -353,3 +353,12 @@ def test_set_params_stores_and_fit_rejects_naming_the_field(field, value):
     assert a.get_params()[field] == value
     with pytest.raises((TypeError, ValueError), match=field):
         a.fit(random_scenario(3, 0, seed=0))
+
+
+def test_the_tuning_command_line_still_runs_as_a_module():
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "gdbn.inference.qlearning", "--help"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "--tune" in r.stdout, r.stderr
