@@ -60,13 +60,18 @@ def test_az_ess_of_the_draws_is_the_weighted_ess():
     rec = weighted_run()
     idata = to_inference_data(rec)
     ess = az.ess(idata, var_names=["jammer_x", "jammer_y", "power_w"])
+    # Rounding N w_i to whole copies keeps N^2 / sum c_i^2 at ~0.88 (sigma 0.5)
+    # and ~0.94 (sigma 1) of 1 / sum w^2, and az.ess estimates that from one
+    # chain. Measured over 40 seeds x 3 variables at N = 2000: sigma 0.5 gives
+    # az.ess / ESS in [0.63, 0.98] (1st-99th percentile), sigma 1 in [0.69, 2.7]:
+    # with copies up to ~20 long the single-chain estimate has a long right
+    # tail. Tolerances: [0.6, 1.1] and [0.6, 1.5] (this seed: 0.81-0.89, 0.74-1.03).
+    bounds = {0: (0.6, 1.1), 1: (0.6, 1.5)}
     for j, row in enumerate(posterior_summary(rec)):
-        kish = row["ess"]  # 1 / sum w^2: ~1560 (sigma 0.5) and ~770 (sigma 1) of 2000
+        kish = row["ess"]  # 1 / sum w^2: ~1565 (sigma 0.5) and ~846 (sigma 1) of 2000
+        lo, hi = bounds[j]
         for name in ("jammer_x", "jammer_y", "power_w"):
-            # Tolerance 30%: rounding N w_i to whole copies keeps N^2 / sum c_i^2
-            # at 0.86-0.97 of 1 / sum w^2 here, and az.ess estimates that from one
-            # chain of 2000 draws to about +-15% (3 sd, measured over 30 seeds).
-            assert float(ess[name][j]) == pytest.approx(kish, rel=0.30), (name, j)
+            assert lo * kish < float(ess[name][j]) < hi * kish, (name, j, float(ess[name][j]))
     # A full shuffle would hide the weights: az.ess ~ N whatever they are.
     assert float(ess["jammer_x"][1]) < 0.7 * 2000
 

@@ -132,3 +132,39 @@ def test_bad_trace_names_the_parameter(kwargs, name):
     args = {"path_xy": PATH, "sinr_db": SINR, **kwargs}
     with pytest.raises(LocalisationError, match=name):
         importance_posterior(model, args.pop("path_xy"), args.pop("sinr_db"), **args)
+
+
+# The README's "localise a jammer from your own SINR trace" example, run as written.
+README_SNIPPET = """
+import arviz as az
+import numpy as np
+from gdbn.datasets.expert import resample_polyline
+from gdbn.datasets.generate import generate_dataset
+from gdbn.datasets.scenario import parse_scenario
+from gdbn.inference.localisation import JammerModel, importance_posterior, simulate_sinr
+from gdbn.models.world import WorldModel
+
+generate_dataset("data", missions=8, regions=4, jammers=2, seed=909, workers=1, progress=False)
+WorldModel.fit("data", random_state=0).save("model")  # a small bundle, a few seconds
+
+scenario = parse_scenario({"schema": 1, "targets": [{"position": [100.0, 100.0]}],
+                           "jammers": [{"position": [500.3, 520.6], "power_w": 0.5}]})
+path_xy = resample_polyline(np.array([[400.0, 500.0], [480.0, 500.0], [480.0, 540.0]]), 1.0)
+sinr_db = simulate_sinr(scenario, path_xy, np.random.default_rng(0))  # or your own trace
+
+model = JammerModel.from_world(WorldModel.load("model"), scenario)  # priors from the bundle
+post = importance_posterior(model, path_xy, sinr_db, num_samples=1000, seed=0)
+print(post.mean("jammer_xy"), post.mean("power_w"), post.ess, post.pareto_k())
+print(az.summary(post.to_inference_data(), var_names=["jammer_x", "jammer_y"]))
+"""
+
+
+def test_readme_snippet_runs(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    namespace: dict = {}
+    exec(compile(README_SNIPPET, "README", "exec"), namespace)
+    post = namespace["post"]
+    assert float(post.mean("power_w")) == pytest.approx(0.5, abs=1e-6)
+    # within the jamming radius of the truth (the crescent's mean lies ~5 m off)
+    assert math.dist(post.mean("jammer_xy").tolist(), TRUTH) < 20.0
+    assert "jammer_x[0]" in capsys.readouterr().out

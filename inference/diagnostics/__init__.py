@@ -14,6 +14,7 @@ from gdbn.inference.diagnostics.export import (
     equal_weight_indices,
     inference_data_groups,
     to_inference_data,
+    trackers_to_inference_data,
 )
 from gdbn.inference.diagnostics.pair_plot import pair_plot_path, write_pair_plot, write_pair_plots
 from gdbn.inference.diagnostics.weights import (
@@ -33,6 +34,7 @@ __all__ = [
     "pareto_khat_status",
     "posterior_summary",
     "to_inference_data",
+    "trackers_to_inference_data",
     "write_pair_plot",
     "write_pair_plots",
 ]

@@ -15,6 +15,11 @@ shuffles the *blocks* of copies with a seeded permutation: each particle's
 ``az.ess`` estimate ``N^2 / sum c_i^2``, which is the weighted ESS
 ``1 / sum w_i^2`` up to the rounding of ``N w_i`` to whole copies (a full
 shuffle would make ``az.ess`` report N however degenerate the weights).
+Measured at N = 2000: ``az.ess / (1 / sum w^2)`` lies in [0.63, 0.98] for
+lognormal weights of sigma 0.5; for heavier weights (copies up to ~20 long)
+the single-chain estimate has a long right tail (up to 2.7 at the 99th
+percentile for sigma 1), so read ``weighted ESS`` from
+:func:`~gdbn.inference.diagnostics.posterior_summary` when they disagree.
 """
 
 from __future__ import annotations
@@ -29,7 +34,13 @@ from gdbn.inference.diagnostics.weights import VARS, particle_arrays, trackers_o
 from gdbn.inference.localisation import systematic_resample
 from gdbn.inference.records import RunRecord
 
-__all__ = ["arviz_major", "equal_weight_indices", "inference_data_groups", "to_inference_data"]
+__all__ = [
+    "arviz_major",
+    "equal_weight_indices",
+    "inference_data_groups",
+    "to_inference_data",
+    "trackers_to_inference_data",
+]
 
 _HISTORY = ("history_step", "history_mean_x", "history_mean_y", "history_ess")
 
@@ -165,8 +176,24 @@ def to_inference_data(
     >>> idata = to_inference_data("run.json")  # doctest: +SKIP
     >>> az.summary(idata, var_names=["jammer_x", "jammer_y"])  # doctest: +SKIP
     """
+    return trackers_to_inference_data(trackers_of(run), seed=seed, api=api)
+
+
+def trackers_to_inference_data(trackers: list[dict], *, seed: int = 0, api: str = "auto") -> Any:
+    """Convert weighted particle sets in the run record's tracker layout to an ArviZ object.
+
+    Parameters
+    ----------
+    trackers : list of dict
+        Each with ``xy`` (P, 2), ``radius_m`` (P,), ``power_w`` (P,),
+        ``log_weights`` (P,) and optionally ``history`` (as in
+        ``RunRecord.posterior_trackers``; e.g. from
+        :meth:`~gdbn.inference.localisation.ImportancePosterior.as_tracker`).
+    seed, api
+        As in :func:`to_inference_data`.
+    """
     if api not in ("auto", "0.x", "1.x"):
         raise ValueError(f"api: expected 'auto', '0.x' or '1.x', got {api!r}")
-    groups, coords, dims = inference_data_groups(trackers_of(run), seed)
+    groups, coords, dims = inference_data_groups(trackers, seed)
     major = arviz_major() if api == "auto" else (1 if api == "1.x" else 0)
     return _build_1x(groups, coords, dims) if major >= 1 else _build_0x(groups, coords, dims)

@@ -64,6 +64,26 @@ class ImportancePosterior:
         value = self.samples[site]
         return (w.reshape((-1,) + (1,) * (value.dim() - 1)) * value).sum(0)
 
+    def as_tracker(self, k: int = 0) -> dict:
+        """Return the samples in the run record's tracker layout (for the ArviZ export)."""
+        return {
+            "tracker": int(k),
+            "xy": self.samples["jammer_xy"].tolist(),
+            "radius_m": self.samples["radius_m"].tolist(),
+            "power_w": self.samples["power_w"].tolist(),
+            "log_weights": self.log_weights.tolist(),
+            "history": [],
+        }
+
+    def to_inference_data(self, *, seed: int = 0, api: str = "auto"):
+        """Export to ArviZ: equal-weight draws in ``posterior``, samples in ``weighted_posterior``.
+
+        See :func:`gdbn.inference.diagnostics.to_inference_data` for the groups.
+        """
+        from gdbn.inference.diagnostics import trackers_to_inference_data
+
+        return trackers_to_inference_data([self.as_tracker()], seed=seed, api=api)
+
     def pareto_k(self) -> float:
         """PSIS Pareto k-hat of the weights (see :func:`gdbn.inference.diagnostics.pareto_khat`)."""
         from gdbn.inference.diagnostics import pareto_khat
