@@ -51,12 +51,17 @@ abnormality A^jam and eq. (20) for theta*; numbered as in docs/design.md,
 the engine".
 """
 
+# Private names (``as`` re-exports) that tests and older code imported from the
+# single module keep importing from here.
 from gdbn.inference.localisation._common import DTYPE, LocalisationError
-from gdbn.inference.localisation.guide import _DetectionGuide, _EntryProposal
+from gdbn.inference.localisation.guide import _DetectionGuide as _DetectionGuide
+from gdbn.inference.localisation.guide import _EntryProposal as _EntryProposal
 from gdbn.inference.localisation.likelihood import predicted_sinr_db
 from gdbn.inference.localisation.localiser import JammerLocaliser
-from gdbn.inference.localisation.model import JammerModel, _no_jammers
-from gdbn.inference.localisation.particles import _near_optimal_medoid, systematic_resample
+from gdbn.inference.localisation.model import JammerModel
+from gdbn.inference.localisation.model import _no_jammers as _no_jammers
+from gdbn.inference.localisation.particles import _near_optimal_medoid as _near_optimal_medoid
+from gdbn.inference.localisation.particles import systematic_resample
 from gdbn.inference.localisation.posterior import (
     ImportancePosterior,
     detection_guide,
@@ -80,5 +85,3 @@ __all__ = [
     "simulate_sinr",
     "systematic_resample",
 ]
-# Private names tests and older code imported from the single module keep working.
-_REEXPORTED_PRIVATE = (_DetectionGuide, _EntryProposal, _near_optimal_medoid, _no_jammers)
