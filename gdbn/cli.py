@@ -303,7 +303,7 @@ def fly(
 
 
 def _strict_json(value):
-    """``value`` with every non-finite float replaced by None, so it prints as strict JSON."""
+    """Replace every non-finite float in ``value`` by None, so it prints as strict JSON."""
     if isinstance(value, float):
         return value if math.isfinite(value) else None
     if isinstance(value, dict):
@@ -329,7 +329,8 @@ def diagnose(
     weight dominates) or undefined (fewer than 25 finite weights), and
     ``pareto_k_status`` says which ("bounded", "dominated",
     "too_few_weights"; "ok" for a finite k-hat). One small pair plot per
-    tracker is written beside ``--plot`` (default: beside RUN).
+    tracker is written beside ``--plot`` (default: beside RUN); their names
+    go to stderr, so stdout is the JSON document alone.
     """
     from gdbn.inference.diagnostics import (
         pair_plot_path,
@@ -362,7 +363,8 @@ def diagnose(
     except OSError as exc:
         fail(f"--plot: cannot write {str(plot)!r}: {exc.strerror or exc}")
     for path in written:
-        typer.echo(f"wrote {path}")
+        # on stderr: stdout is the JSON document alone, for `| jq` and json.loads
+        typer.echo(f"wrote {path}", err=True)
 
 
 @app.command("evaluate")

@@ -140,7 +140,8 @@ def test_gdbn_diagnose_prints_strict_json(tmp_path):
     path = rec.save(tmp_path / "run.json")
     r = CliRunner().invoke(app, ["diagnose", str(path), "--plot", str(tmp_path / "p.png")])
     assert r.exit_code == 0, r.output
-    text = r.output[: r.output.index("\nwrote ")]
+    text = r.stdout  # the whole of stdout is one JSON document; "wrote ..." goes to stderr
+    assert "wrote" in r.stderr and "p_jammer1.png" in r.stderr
 
     def refuse(constant):
         raise ValueError(f"non-standard JSON constant {constant}")
