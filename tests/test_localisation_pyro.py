@@ -168,3 +168,14 @@ def test_readme_snippet_runs(tmp_path, monkeypatch, capsys):
     # within the jamming radius of the truth (the crescent's mean lies ~5 m off)
     assert math.dist(post.mean("jammer_xy").tolist(), TRUTH) < 20.0
     assert "jammer_x[0]" in capsys.readouterr().out
+
+
+def test_docstring_examples_run():
+    import doctest
+
+    import gdbn.inference.localisation as package
+    import gdbn.inference.localisation.posterior as posterior
+
+    for module in (package, posterior):
+        result = doctest.testmod(module, raise_on_error=False)
+        assert result.attempted > 0 and result.failed == 0, module.__name__

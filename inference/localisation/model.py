@@ -151,14 +151,21 @@ class JammerModel:
         Examples
         --------
         Condition the model on your own SINR trace and run Pyro's importance
-        sampler (see :func:`~gdbn.inference.localisation.importance_posterior`
-        for a guide that makes this efficient)::
+        sampler, with the localiser's detection guide as proposal (the prior
+        works too, at a far lower ESS); :func:`~gdbn.inference.localisation.importance_posterior`
+        does the same in one call::
 
-            import pyro
-            from pyro.infer import Importance
+            import pyro, torch
+            from pyro.infer import EmpiricalMarginal, Importance
+            from gdbn.inference.localisation import JammerModel, detection_guide
+            from gdbn.models.world import WorldModel
+
             model = JammerModel.from_world(WorldModel.load("model"), scenario)
-            conditioned = pyro.condition(model, data={"sinr_db": sinr_db})
-            posterior = Importance(conditioned, num_samples=2000).run(path_xy)
+            conditioned = pyro.condition(model, data={"sinr_db": torch.as_tensor(sinr_db)})
+            guide = detection_guide(model, path_xy, sinr_db)
+            sampler = Importance(conditioned, guide=guide, num_samples=2000)
+            sampler.run(torch.as_tensor(path_xy))
+            power_w = EmpiricalMarginal(sampler, "power_w").mean
         """
         if "radius_prior_m" in kwargs or "power_prior_w" in kwargs:
             raise LocalisationError(
