@@ -184,3 +184,20 @@ def test_pair_plot_crosses_one_jammers_variables_only(use_arviz):
         assert len(fig.axes) <= 4
     finally:
         plt.close(fig)
+
+
+def test_pareto_k_status_names_each_non_finite_case():
+    from gdbn.inference.diagnostics import PARETO_K_STATUS, pareto_khat_status
+
+    dominated = np.r_[0.0, np.full(999, -100.0)]  # one weight holds everything
+    cases = {
+        "too_few_weights": np.zeros(10),
+        "bounded": np.zeros(1000),
+        "dominated": dominated,
+        "ok": np.random.default_rng(0).normal(0, 1.0, 1000),
+    }
+    for status, lw in cases.items():
+        k = pareto_khat(lw)
+        assert pareto_khat_status(k) == status, (status, k)
+        assert status in PARETO_K_STATUS
+    assert math.isnan(pareto_khat(np.zeros(10))) and pareto_khat(dominated) == math.inf
