@@ -60,13 +60,18 @@ def test_az_ess_of_the_draws_is_the_weighted_ess():
     rec = weighted_run()
     idata = to_inference_data(rec)
     ess = az.ess(idata, var_names=["jammer_x", "jammer_y", "power_w"])
+    # Rounding N w_i to whole copies keeps N^2 / sum c_i^2 at ~0.88 (sigma 0.5)
+    # and ~0.94 (sigma 1) of 1 / sum w^2, and az.ess estimates that from one
+    # chain. Measured over 40 seeds x 3 variables at N = 2000: sigma 0.5 gives
+    # az.ess / ESS in [0.63, 0.98] (1st-99th percentile), sigma 1 in [0.69, 2.7]:
+    # with copies up to ~20 long the single-chain estimate has a long right
+    # tail. Tolerances: [0.6, 1.1] and [0.6, 1.5] (this seed: 0.81-0.89, 0.74-1.03).
+    bounds = {0: (0.6, 1.1), 1: (0.6, 1.5)}
     for j, row in enumerate(posterior_summary(rec)):
-        kish = row["ess"]  # 1 / sum w^2: ~1560 (sigma 0.5) and ~770 (sigma 1) of 2000
+        kish = row["ess"]  # 1 / sum w^2: ~1565 (sigma 0.5) and ~846 (sigma 1) of 2000
+        lo, hi = bounds[j]
         for name in ("jammer_x", "jammer_y", "power_w"):
-            # Tolerance 30%: rounding N w_i to whole copies keeps N^2 / sum c_i^2
-            # at 0.86-0.97 of 1 / sum w^2 here, and az.ess estimates that from one
-            # chain of 2000 draws to about +-15% (3 sd, measured over 30 seeds).
-            assert float(ess[name][j]) == pytest.approx(kish, rel=0.30), (name, j)
+            assert lo * kish < float(ess[name][j]) < hi * kish, (name, j, float(ess[name][j]))
     # A full shuffle would hide the weights: az.ess ~ N whatever they are.
     assert float(ess["jammer_x"][1]) < 0.7 * 2000
 
@@ -135,7 +140,8 @@ def test_gdbn_diagnose_prints_strict_json(tmp_path):
     path = rec.save(tmp_path / "run.json")
     r = CliRunner().invoke(app, ["diagnose", str(path), "--plot", str(tmp_path / "p.png")])
     assert r.exit_code == 0, r.output
-    text = r.output[: r.output.index("\nwrote ")]
+    text = r.stdout  # the whole of stdout is one JSON document; "wrote ..." goes to stderr
+    assert "wrote" in r.stderr and "p_jammer1.png" in r.stderr
 
     def refuse(constant):
         raise ValueError(f"non-standard JSON constant {constant}")
@@ -178,3 +184,20 @@ def test_pair_plot_crosses_one_jammers_variables_only(use_arviz):
         assert len(fig.axes) <= 4
     finally:
         plt.close(fig)
+
+
+def test_pareto_k_status_names_each_non_finite_case():
+    from gdbn.inference.diagnostics import PARETO_K_STATUS, pareto_khat_status
+
+    dominated = np.r_[0.0, np.full(999, -100.0)]  # one weight holds everything
+    cases = {
+        "too_few_weights": np.zeros(10),
+        "bounded": np.zeros(1000),
+        "dominated": dominated,
+        "ok": np.random.default_rng(0).normal(0, 1.0, 1000),
+    }
+    for status, lw in cases.items():
+        k = pareto_khat(lw)
+        assert pareto_khat_status(k) == status, (status, k)
+        assert status in PARETO_K_STATUS
+    assert math.isnan(pareto_khat(np.zeros(10))) and pareto_khat(dominated) == math.inf
