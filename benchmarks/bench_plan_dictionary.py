@@ -28,7 +28,9 @@ reports, on the held-out missions:
 - the same figures on held-out missions with twice as many regions
   (``held_out_2n``: the leg features are meant to transfer to region sets of
   any size);
-- timing of fit and of scoring 200 candidates of N = 30 (best of 20 runs).
+- timing of fit, of scoring 200 candidates of N = 30 and of drawing 16
+  orders of N = 30 from the Pyro model (``sample_16x31_ms``: the base's
+  ``GDBN.model`` running the plan's level hooks), best of 20 runs each.
 """
 
 from __future__ import annotations
@@ -160,6 +162,17 @@ def scoring_time_ms(plan: PlanDictionary, n_nodes=31, n_candidates=200, repeats=
     return 1000 * best
 
 
+def sampling_time_ms(plan: PlanDictionary, n_nodes=31, n_samples=16, repeats=20):
+    P = np.random.default_rng(0).uniform(0, 1000, size=(n_nodes, 2))
+    plan.sample_orders(P, n_samples, seed=0, prefix=[0, 1, 2])
+    best = float("inf")
+    for r in range(repeats):
+        t0 = time.perf_counter()
+        plan.sample_orders(P, n_samples, seed=r, prefix=[0, 1, 2])
+        best = min(best, time.perf_counter() - t0)
+    return 1000 * best
+
+
 def run(quick: bool = False) -> dict:
     torch.set_num_threads(1)
     n_train, n_test = (150, 50) if quick else (1000, 100)
@@ -203,6 +216,7 @@ def run(quick: bool = False) -> dict:
         "generate_s": round(gen_s, 1),
         "eval_s": round(eval_s, 1),
         "score_200x31_ms": round(scoring_time_ms(plan), 2),
+        "sample_16x31_ms": round(sampling_time_ms(plan), 2),
         "held_out": result,
         "held_out_2n": result_2n,
     }

@@ -366,7 +366,7 @@ class PlanModel:
         # data rows); the levels index tables with it, so make it a LongTensor
         # of the plates' shape (or wider: enumeration adds dims on the left).
         e = pyro.sample(f"edge_letter_{t}", fn).to(torch.int64)
-        return e.expand(torch.broadcast_shapes(e.shape, batch))
+        return e if e.shape == batch else e.expand(torch.broadcast_shapes(e.shape, batch))
 
     def _region(self, state: dict[str, Any], t: int) -> None:
         mission, batch = state["mission"], state["batch"]
@@ -384,7 +384,9 @@ class PlanModel:
         match = loglik.gather(-1, e).squeeze(-1)
         probs = _region_probs(match, options, mission.temperature)
         nxt = pyro.sample(f"region_{t}", dist.Categorical(probs=probs))
-        nxt = nxt.to(torch.int64).expand(batch)
+        nxt = nxt.to(torch.int64)
+        if nxt.shape != batch:  # a conditioned region arrives as a float scalar
+            nxt = nxt.expand(batch)
         state["leg_cost"] = legs.gather(-1, nxt.unsqueeze(-1)).squeeze(-1) / mission.scale
         state["heading"] = P[nxt] - P[cur]
         state["unvisited"] = unvisited.scatter(-1, nxt.unsqueeze(-1), False)
