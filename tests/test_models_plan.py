@@ -2,6 +2,7 @@
 
 import json
 import math
+import pathlib
 
 import numpy as np
 import pyro
@@ -178,6 +179,30 @@ def test_bundle_round_trip(fitted, held_out, tmp_path):
         PlanDictionary.from_state_dict({}, config)
     with pytest.raises(ValueError, match="PlanDictionary state"):
         PlanDictionary.from_state_dict(arrays, {"schema": 99})
+
+
+def test_schema_1_bundle_from_before_the_subpackage_loads(fitted, held_out):
+    # tests/data/plan_bundle_schema1 was written by the single-module
+    # PlanDictionary (before it became a GDBN subclass in models/plan/) from
+    # the same seeded training set as `fitted`: the on-disk format still
+    # loads, and to the same dictionary bit for bit.
+    from gdbn.bundle import read_bundle
+
+    root = pathlib.Path(__file__).parent / "data" / "plan_bundle_schema1"
+    arrays, manifest = read_bundle(root, "gdbn-plan-dictionary")
+    loaded = PlanDictionary.from_state_dict(arrays, manifest["meta"]["plan"])
+    a, config = fitted.state_dict()
+    b, config_b = loaded.state_dict()
+    assert config == config_b and a.keys() == b.keys()
+    for key in a:
+        assert torch.equal(a[key], b[key]), key
+    points, order = held_out[2]
+    W = two_opt_neighbours(order, relocations=True)
+    assert torch.equal(loaded.abnormality(points, W), fitted.abnormality(points, W))
+    assert torch.equal(
+        loaded.sample_orders(points, 6, seed=2, prefix=order[:3]),
+        fitted.sample_orders(points, 6, seed=2, prefix=order[:3]),
+    )
 
 
 def test_fit_uses_the_mission_subset(plan_datasets):
