@@ -29,10 +29,11 @@ from gdbn.base import GDBN
 from gdbn.mjpf import MarkovJumpParticleFilter
 from gdbn.models.motion.candidates import CandidatesMixin
 from gdbn.models.motion.execution import ExecutionMixin
-from gdbn.models.motion.fitting import FittingMixin, _token_distance
+from gdbn.models.motion.fitting import FittingMixin
 from gdbn.models.motion.geometry import _F64
 from gdbn.models.motion.letters import velocity_features
 from gdbn.models.motion.state import motion_state, restore_fitted
+from gdbn.models.motion.tokens import TokensMixin
 from gdbn.transitions import TransitionTable
 
 __all__ = ["MotionDictionary"]
@@ -41,7 +42,7 @@ _FITTED = ("tokens_", "token_probs_", "word_heights_", "word_probs_", "letters_"
 _FIX_STD_M = 0.5  # position-fix standard deviation of observation_cov_ (as attractor())
 
 
-class MotionDictionary(FittingMixin, CandidatesMixin, ExecutionMixin, GDBN):
+class MotionDictionary(TokensMixin, FittingMixin, CandidatesMixin, ExecutionMixin, GDBN):
     """Dictionary 2: velocity words in jammer-type tokens, with the attractor that flies them.
 
     Parameters
@@ -241,6 +242,23 @@ class MotionDictionary(FittingMixin, CandidatesMixin, ExecutionMixin, GDBN):
         check_is_fitted(self, _FITTED)
         return self.letters_.make_filter(table, **kwargs)
 
+    def filter(self, observations: Any, *args: Any, **kwargs: Any) -> Any:
+        """Filter a velocity word with the letter GDBN (``letters_.filter``).
+
+        Parameters
+        ----------
+        observations : array-like of shape (T, 2) or (T, 3)
+            A velocity word in m/s; NaN rows are dropouts.
+        *args, **kwargs
+            As in :meth:`gdbn.base.GDBN.filter`.
+
+        Returns
+        -------
+        FilterRun
+        """
+        check_is_fitted(self, _FITTED)
+        return self.letters_.filter(observations, *args, **kwargs)
+
     # ------------------------------------------------------------ state
 
     def state_dict(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
@@ -279,79 +297,6 @@ class MotionDictionary(FittingMixin, CandidatesMixin, ExecutionMixin, GDBN):
             setattr(self, name, value)
         self._bind_levels()
         return self
-
-    @property
-    def tokens(self) -> list[tuple[float, float]]:
-        """Token keys ``(radius_m, power_w)``; index 0 is ``T_0`` (nominal, ``(0, 0)``)."""
-        check_is_fitted(self, _FITTED)
-        return [(float(r), float(p)) for r, p in self.tokens_.tolist()]
-
-    @property
-    def n_tokens(self) -> int:
-        """Number of tokens, ``T_0`` included."""
-        check_is_fitted(self, _FITTED)
-        return int(self.tokens_.shape[0])
-
-    @property
-    def n_words(self) -> int:
-        """Number of words, the nominal word included."""
-        check_is_fitted(self, _FITTED)
-        return int(self.word_token_.shape[0])
-
-    @property
-    def n_letters(self) -> int:
-        """Number of velocity letters."""
-        check_is_fitted(self, _FITTED)
-        return int(self.letters_.n_letters_)
-
-    def nearest_token(self, radius_m: float, power_w: float) -> int:
-        """Index of the jammer-type token closest to ``(radius_m, power_w)``.
-
-        Distance is relative in radius and logarithmic in power; ``T_0`` is
-        never returned.
-
-        Parameters
-        ----------
-        radius_m : float
-            Jamming radius (> 0).
-        power_w : float
-            Jammer power (> 0).
-
-        Returns
-        -------
-        int
-            Token index in ``[1, n_tokens)``.
-        """
-        check_is_fitted(self, _FITTED)
-        check_scalar(radius_m, "radius_m", numbers.Real, low=0.0, include_low=False)
-        check_scalar(power_w, "power_w", numbers.Real, low=0.0, include_low=False)
-        keys = self.tokens[1:]
-        return 1 + min(
-            range(len(keys)), key=lambda i: _token_distance(keys[i], (radius_m, power_w))
-        )
-
-    def words_of(self, token: int) -> torch.Tensor:
-        """Global word indices of a token, sorted by lateral offset.
-
-        Parameters
-        ----------
-        token : int
-
-        Returns
-        -------
-        LongTensor of shape (n_words_of_token,)
-        """
-        t = self._check_token(token)
-        lo, hi = self.token_word_offsets_[t : t + 2].tolist()
-        return torch.arange(lo, hi)
-
-    def _check_token(self, token: Any) -> int:
-        check_is_fitted(self, _FITTED)
-        if isinstance(token, bool) or not isinstance(token, (numbers.Integral,)):
-            raise TypeError(f"token must be an integer token index; got {token!r}")
-        if not 0 <= int(token) < self.n_tokens:
-            raise ValueError(f"token must lie in [0, {self.n_tokens}); got {token}")
-        return int(token)
 
     # ------------------------------------------------------------ levels
 
