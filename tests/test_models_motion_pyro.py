@@ -170,3 +170,16 @@ def test_filter_and_abnormality_run_on_the_velocity_letters(md):
     assert torch.equal(a, b)
     with pytest.raises(ValueError, match="velocity word of shape"):
         md.abnormality(torch.zeros(5, 4))
+
+
+def test_base_site_families_match_the_dictionary_draws(md):
+    # The base's per-step stacking (GDBN.generate's helper) reads the same
+    # seeded draws as the dictionary's own generate().
+    from gdbn.base import sample_site_families
+
+    md, _ = md
+    fam = sample_site_families(md.model, T, seed=4, n_samples=5)
+    out = md.generate(T, seed=4, n_samples=5)
+    assert set(fam) == {"letter", "velocity", "x"}
+    assert torch.equal(fam["letter"], out["letters"]) and torch.equal(fam["x"], out["x"])
+    torch.testing.assert_close(fam["velocity"], md.letter_velocities_[out["letters"]])
