@@ -51,11 +51,15 @@ def main(seed=0, n_train=20, n_steps=400, anomaly=(200, 300), n_particles=500, v
     rng = np.random.default_rng(seed)
     model = SensorGDBN(max_letters=12, random_state=seed)
     model.fit([nominal_signal(200, rng) for _ in range(n_train)])
-    held_out = model.abnormality(nominal_signal(n_steps, rng), n_particles=n_particles, seed=seed)
+    # The paper's discrete KL abnormality (the default, "observation", asks
+    # another question; see GDBN.abnormality).
+    held_out = model.abnormality(
+        nominal_signal(n_steps, rng), kind="kl", n_particles=n_particles, seed=seed
+    )
     threshold = float(windowed(held_out[WINDOW:]).max())
 
     score = model.abnormality(
-        anomalous_run(n_steps, *anomaly, rng), n_particles=n_particles, seed=seed
+        anomalous_run(n_steps, *anomaly, rng), kind="kl", n_particles=n_particles, seed=seed
     )
     start, stop = anomaly
     inside = score[start + 5 : stop]  # a few steps for the filter to react

@@ -2,8 +2,8 @@
 
 This module owns :class:`GDBN`, the template from which every Generalized
 Dynamic Bayesian Network variant is defined (in the spirit of Pyro's
-``CompartmentalModel``). A GDBN has three levels, each an explicit Pyro site
-per time step:
+``CompartmentalModel``), and its Pyro model. A GDBN has three levels, each an
+explicit Pyro site per time step:
 
 * ``letter_t`` - the discrete superstate (a letter of the vocabulary), drawn
   from the fitted transition table (optionally refined by time-in-letter);
@@ -14,19 +14,21 @@ per time step:
 
 A variant fills in :meth:`GDBN.letter_features` (what the generalized state of
 a raw sequence is) and may override the level methods :meth:`GDBN.init`,
-:meth:`GDBN.transition` and :meth:`GDBN.observe` (for instance to add a
-deterministic cost layer). The base supplies the rest: :meth:`GDBN.fit`
-(vocabulary -> letters -> transition table -> per-letter dynamics),
-:meth:`GDBN.model` / :meth:`GDBN.generate`, and Markov jump particle
-filtering with :meth:`GDBN.filter` / :meth:`GDBN.abnormality`. The filter
-uses the fitted parameters directly, so overridden level methods must keep
-the documented ``letter_t`` / ``x_t`` / ``z_t`` distributions (use the
-``*_dist`` helpers); :func:`gdbn.testing.check_gdbn` checks that they do.
+:meth:`GDBN.transition`, :meth:`GDBN.observe`, their ``*_dist`` helpers and
+:meth:`GDBN.observation_data`, plus the fit hooks ``fit_dynamics`` /
+``fit_observation`` (:mod:`gdbn.fitting`) that learn what its levels need.
+The levels are the single source of truth (``docs/design.md``, "The model is
+the engine"): :meth:`GDBN.model` / :meth:`GDBN.generate` run them under Pyro,
+and ``filter`` / ``abnormality`` (:mod:`gdbn.filtering`) propose from and
+weight by them, falling back on the exact Rao-Blackwellised Kalman filter
+only while the base's linear-Gaussian levels are in force
+(:meth:`GDBN.uses_kalman_levels`). :func:`gdbn.testing.check_gdbn` checks a
+variant against this contract.
 
 References
 ----------
 Krayani et al., Section III-B and Fig. 4 (the dictionaries as GDBNs),
-eqs. (16), (18) (abnormalities; numbered as in DESIGN.md).
+eqs. (16), (18) (abnormalities; ``docs/design.md``, "Equation numbering").
 """
 
 from __future__ import annotations
@@ -37,22 +39,35 @@ import re
 from abc import ABC, abstractmethod
 from typing import Any
 
-import numpy as np
 import pyro
 import pyro.distributions as dist
 import torch
 from pyro import poutine
+from sklearn.base import BaseEstimator
 
-import gdbn
-from gdbn._checks import check_is_fitted, check_option, check_scalar
-from gdbn.gng import GrowingNeuralGas, letter_statistics
-from gdbn.kalman import as_covariance
-from gdbn.mjpf import FilterRun, MarkovJumpParticleFilter
-from gdbn.transitions import TransitionTable, as_letter_sequences
+from gdbn._checks import check_is_fitted, check_scalar
+from gdbn.filtering import GDBNFiltering
+from gdbn.fitting import FITTED, GDBNFitting
+from gdbn.gng import GrowingNeuralGas
 
-__all__ = ["GDBN", "generalized_state", "sample_site_families"]
+__all__ = ["GDBN", "LEVEL_METHODS", "generalized_state", "sample_site_families"]
 
-_FITTED = ("table_", "letter_means_", "letter_covs_", "drift_", "process_cov_", "observation_cov_")
+#: The methods that define a GDBN's levels; a variant overriding any of them
+#: is filtered by the general model path unless it declares otherwise.
+LEVEL_METHODS = (
+    "init",
+    "transition",
+    "observe",
+    "initial_letter_dist",
+    "letter_dist",
+    "initial_state_dist",
+    "state_dist",
+    "observation_dist",
+    "observation_data",
+)
+_OBSERVATION_METHODS = ("observe", "observation_dist", "observation_data")
+_DYNAMICS = ("drift_", "transition_matrix_", "process_cov_", "initial_cov_")
+_OBSERVATION = ("observation_matrix_", "observation_cov_")
 _SITE = re.compile(r"^(?P<name>.+)_(?P<t>\d+)$")
 
 
@@ -123,7 +138,7 @@ def generalized_state(sequence: Any, dt: float = 1.0) -> torch.Tensor:
     return torch.cat([x, torch.cat([dx[:1], dx], dim=0)], dim=-1)
 
 
-class GDBN(ABC):
+class GDBN(GDBNFitting, GDBNFiltering, BaseEstimator, ABC):
     """Abstract Generalized Dynamic Bayesian Network.
 
     Parameters
@@ -171,6 +186,12 @@ class GDBN(ABC):
     initial_cov_ : Tensor of shape (d, d)
         Prior covariance of ``x_0`` around its letter's mean (the pooled
         within-letter covariance).
+
+    Notes
+    -----
+    ``GDBN`` is a scikit-learn estimator: ``__init__`` stores its arguments
+    only, so ``get_params`` / ``set_params`` / ``sklearn.base.clone`` work on
+    every variant whose ``__init__`` does the same.
 
     References
     ----------
@@ -271,9 +292,74 @@ class GDBN(ABC):
 
     # ------------------------------------------- the levels' distributions
 
+    def observation_data(self, sequence: Any) -> torch.Tensor:
+        """Return what the ``z_t`` sites observe in one raw sequence, time first.
+
+        The default is :meth:`letter_features` (the generalized state is
+        observed). Override it together with :meth:`observation_dist` when the
+        observation is something else, e.g. a discrete symbol per step.
+
+        Parameters
+        ----------
+        sequence : array-like
+            One raw sequence.
+
+        Returns
+        -------
+        Tensor of shape (T, ...)
+            Row ``t`` conditions the site ``z_t``; a floating row with a NaN is
+            missing.
+        """
+        return self.letter_features(sequence)
+
+    def _observation_rows(self, sequence: Any, features: torch.Tensor | None) -> torch.Tensor:
+        # The observations of a raw sequence; the features themselves unless
+        # the variant says otherwise (and then checked to be time first).
+        if type(self).observation_data is GDBN.observation_data:
+            return self._features(sequence, allow_nan=True) if features is None else features
+        z = torch.as_tensor(self.observation_data(sequence))
+        if z.is_floating_point():
+            z = z.to(torch.float64)
+        if z.dim() == 0:
+            raise ValueError(
+                f"{type(self).__name__}.observation_data must return shape (T, ...) with time "
+                f"first; got a scalar"
+            )
+        return z
+
+    def overridden_levels(self) -> list[str]:
+        """Names of the level methods (:data:`LEVEL_METHODS`) this variant overrides."""
+        return [n for n in LEVEL_METHODS if getattr(type(self), n) is not getattr(GDBN, n)]
+
+    def uses_kalman_levels(self) -> bool:
+        """Whether the base's linear-Gaussian levels are in force.
+
+        Then the Rao-Blackwellised Kalman filter over the fitted arrays is the
+        exact (and fast) filter of the model. True when no level method is
+        overridden; a variant whose overrides only add sites (e.g. a
+        deterministic cost layer) and keep drawing ``letter_t`` / ``x_t`` /
+        ``z_t`` from the base's ``*_dist`` helpers may override this to return
+        True (:func:`gdbn.testing.check_gdbn` then checks that they do).
+
+        Returns
+        -------
+        bool
+        """
+        return not self.overridden_levels()
+
+    def uses_base_observation(self) -> bool:
+        """Whether the observation level is the base's ``z_t ~ N(H x_t, R)``.
+
+        Returns
+        -------
+        bool
+        """
+        overridden = set(self.overridden_levels())
+        return self.uses_kalman_levels() or not overridden & set(_OBSERVATION_METHODS)
+
     def initial_letter_dist(self) -> dist.Categorical:
         """``P(S_0)``, a Categorical over ``K`` letters."""
-        check_is_fitted(self, _FITTED)
+        check_is_fitted(self, FITTED)
         return dist.Categorical(probs=self.table_.initial_probs_)
 
     def letter_dist(self, state: dict[str, torch.Tensor]) -> dist.Categorical:
@@ -283,7 +369,7 @@ class GDBN(ABC):
         ----------
         Krayani et al., eq. (15): ``P(l_t | l_{t-1})``.
         """
-        check_is_fitted(self, _FITTED)
+        check_is_fitted(self, FITTED)
         prev = state["letter"]
         if self.durations:
             rows = self.table_.transition_probs_given_duration(prev, state["duration"])
@@ -292,186 +378,21 @@ class GDBN(ABC):
 
     def initial_state_dist(self, state: dict[str, torch.Tensor]) -> dist.MultivariateNormal:
         """``p(x_0 | S_0) = N(mean_{S_0}, initial_cov_)``."""
-        check_is_fitted(self, _FITTED)
+        check_is_fitted(self, FITTED + _DYNAMICS)
         return dist.MultivariateNormal(self.letter_means_[state["letter"]], self.initial_cov_)
 
     def state_dist(self, state: dict[str, torch.Tensor]) -> dist.MultivariateNormal:
         """``p(x_t | x_{t-1}, S_t) = N(A x_{t-1} + U_{S_t}, Q)``."""
-        check_is_fitted(self, _FITTED)
+        check_is_fitted(self, FITTED + _DYNAMICS)
         loc = state["x"] @ self.transition_matrix_.T + self.drift_[state["letter"]]
         return dist.MultivariateNormal(loc, self.process_cov_)
 
     def observation_dist(self, state: dict[str, torch.Tensor]) -> dist.MultivariateNormal:
         """``p(z_t | x_t) = N(H x_t, R)``."""
-        check_is_fitted(self, _FITTED)
+        check_is_fitted(self, FITTED + _OBSERVATION)
         return dist.MultivariateNormal(
             state["x"] @ self.observation_matrix_.T, self.observation_cov_
         )
-
-    # ----------------------------------------------------------- fitting
-
-    def _features(self, sequence: Any, *, allow_nan: bool) -> torch.Tensor:
-        f = torch.as_tensor(self.letter_features(sequence), dtype=torch.float64)
-        if f.dim() != 2 or f.shape[0] == 0:
-            raise ValueError(
-                f"{type(self).__name__}.letter_features must return shape (T, d) with T >= 1; got "
-                f"{tuple(f.shape)}"
-            )
-        d = getattr(self, "n_features_", None)
-        if d is not None and f.shape[1] != d:
-            raise ValueError(
-                f"letter_features must return {d} features, as in fit; got {f.shape[1]}"
-            )
-        bad = torch.isinf(f) if allow_nan else ~torch.isfinite(f)
-        if bad.any():
-            what = (
-                "infinite (NaN marks a missing value)"
-                if allow_nan
-                else ("non-finite (training sequences must be finite)")
-            )
-            raise ValueError(
-                f"letter_features must return finite values; got {int(bad.sum())} {what} values"
-            )
-        return f
-
-    def fit(self, sequences: Any, letters: Any = None) -> GDBN:
-        """Learn vocabulary, transition table and per-letter dynamics.
-
-        Parameters
-        ----------
-        sequences : list of array-like
-            Raw training sequences (nominal data), each turned into
-            generalized states by :meth:`letter_features`.
-        letters : list of array-like of int, optional
-            Known letters of every step (e.g. region indices of a plan); when
-            given the vocabulary is not learned and the letter Gaussians are the
-            per-letter statistics of the features.
-
-        Returns
-        -------
-        GDBN
-            ``self``, fitted.
-        """
-        check_scalar(self.max_letters, "max_letters", numbers.Integral, low=2)
-        check_scalar(self.reg_covar, "reg_covar", numbers.Real, low=0.0)
-        check_option(self.durations, "durations", (True, False))
-        if (
-            isinstance(sequences, (str, bytes))
-            or not hasattr(sequences, "__len__")
-            or not len(sequences)
-        ):
-            raise ValueError(
-                f"sequences must be a non-empty list of raw sequences; got {sequences!r}"
-            )
-        self.n_features_ = None
-        feats = [self._features(s, allow_nan=False) for s in sequences]
-        dims = {f.shape[1] for f in feats}
-        if len(dims) != 1:
-            raise ValueError(
-                f"letter_features must return the same number of features for every "
-                f"sequence; got {sorted(dims)}"
-            )
-        X = torch.cat(feats).numpy()
-        if letters is None:
-            vocab = self.vocabulary().fit(X)
-            labels = vocab.predict(X)
-            K = vocab.n_letters_
-            means, covs, counts = vocab.means_, vocab.covariances_, vocab.counts_
-        else:
-            vocab = None
-            seqs = as_letter_sequences(list(letters))
-            if [len(s) for s in seqs] != [len(f) for f in feats]:
-                raise ValueError(
-                    f"letters must match the sequences' lengths "
-                    f"{[len(f) for f in feats]}; got {[len(s) for s in seqs]}"
-                )
-            labels = np.concatenate(seqs)
-            K = int(labels.max()) + 1
-            means, covs, counts = letter_statistics(X, labels, K, self.reg_covar)
-        splits = np.cumsum([len(f) for f in feats])[:-1]
-        letter_seqs = np.split(labels, splits)
-
-        self.vocabulary_ = vocab
-        self.n_letters_ = K
-        self.n_features_ = X.shape[1]
-        self.letter_means_ = torch.as_tensor(means, dtype=torch.float64)
-        self.letter_covs_ = torch.as_tensor(covs, dtype=torch.float64)
-        self.letter_counts_ = torch.as_tensor(counts, dtype=torch.float64)
-        self.table_ = TransitionTable(
-            n_letters=K, concentration=self.concentration, durations=self.durations
-        ).fit(letter_seqs)
-        self._fit_dynamics(feats, letter_seqs)
-        if gdbn.is_validation_enabled():
-            self._validate_fitted()
-        return self
-
-    def _fit_dynamics(self, feats: list[torch.Tensor], letter_seqs: list[np.ndarray]) -> None:
-        d, K = self.n_features_, self.n_letters_
-        eye = torch.eye(d, dtype=torch.float64)
-        steps = [f[1:] - f[:-1] for f in feats if len(f) > 1]
-        to = [torch.as_tensor(s[1:]) for s in letter_seqs if len(s) > 1]
-        self.transition_matrix_ = eye
-        self.observation_matrix_ = eye
-        if steps:
-            dx, S = torch.cat(steps), torch.cat(to)
-            n_S = torch.bincount(S, minlength=K).to(torch.float64)
-            sums = torch.zeros(K, d, dtype=torch.float64).index_add_(0, S, dx)
-            self.drift_ = sums / n_S.clamp_min(1.0).unsqueeze(-1)
-            resid = dx - self.drift_[S]
-            Q = resid.T @ resid / max(len(resid), 1)
-        else:
-            self.drift_ = torch.zeros(K, d, dtype=torch.float64)
-            Q = torch.zeros(d, d, dtype=torch.float64)
-        self.process_cov_ = 0.5 * (Q + Q.T) + self.reg_covar * eye
-        counts = self.letter_counts_
-        within = (counts[:, None, None] * self.letter_covs_).sum(0) / counts.sum()
-        self.initial_cov_ = 0.5 * (within + within.T)
-        if self.observation_cov is None:
-            self.observation_cov_ = self.process_cov_.clone()
-        else:
-            self.observation_cov_ = as_covariance(self.observation_cov, d, "observation_cov")
-
-    def _validate_fitted(self) -> None:
-        K, d = self.n_letters_, self.n_features_
-        expected = {
-            "letter_means_": (K, d),
-            "letter_covs_": (K, d, d),
-            "drift_": (K, d),
-            "process_cov_": (d, d),
-            "observation_cov_": (d, d),
-            "initial_cov_": (d, d),
-        }
-        for name, shape in expected.items():
-            value = getattr(self, name)
-            if tuple(value.shape) != shape or not torch.isfinite(value).all():
-                raise ValueError(
-                    f"{name} must be finite with shape {shape}; got {tuple(value.shape)}"
-                )
-        for name in ("letter_covs_", "process_cov_", "observation_cov_", "initial_cov_"):
-            if (torch.linalg.cholesky_ex(getattr(self, name))[1] > 0).any():
-                raise ValueError(f"{name} must be positive definite; got {getattr(self, name)}")
-
-    def encode(self, sequence: Any) -> torch.Tensor:
-        """Letters of a raw sequence (nearest letter of each generalized state).
-
-        Parameters
-        ----------
-        sequence : array-like
-            Raw sequence, finite.
-
-        Returns
-        -------
-        LongTensor of shape (T,)
-        """
-        check_is_fitted(self, _FITTED)
-        f = self._features(sequence, allow_nan=False)
-        if self.vocabulary_ is not None:
-            return torch.as_tensor(self.vocabulary_.predict(f.numpy()))
-        # Known letters: Mahalanobis-nearest letter Gaussian.
-        L = torch.linalg.cholesky(self.letter_covs_)
-        diff = (f.unsqueeze(-2) - self.letter_means_).unsqueeze(-1)
-        white = torch.linalg.solve_triangular(L, diff, upper=False).squeeze(-1)
-        return white.pow(2).sum(-1).argmin(-1)
 
     # -------------------------------------------------------- generation
 
@@ -518,7 +439,7 @@ class GDBN(ABC):
             The final state (``"letter"``, ``"duration"``, ``"x"``, ``"z"`` and
             whatever the variant's level methods keep there).
         """
-        check_is_fitted(self, _FITTED)
+        check_is_fitted(self, FITTED)
         check_scalar(n_steps, "n_steps", numbers.Integral, low=1)
         families = dict(data or {})
         if observations is not None:
@@ -533,7 +454,10 @@ class GDBN(ABC):
             v = torch.as_tensor(values)
             if v.is_floating_point():
                 v = v.to(torch.float64)
-            if name == "z" and v.shape != (n_steps, self.n_features_):
+            if name == "z" and not self.overridden_levels() and v.shape != (
+                n_steps,
+                self.n_features_,
+            ):
                 raise ValueError(
                     f"observations must have shape ({n_steps}, {self.n_features_}); "
                     f"got {tuple(v.shape)}"
@@ -594,112 +518,8 @@ class GDBN(ABC):
         """
         return sample_site_families(self.model, n_steps, seed=seed, n_samples=n_samples)
 
-    # --------------------------------------------------------- filtering
-
-    def make_filter(
-        self, table: TransitionTable | None = None, **kwargs: Any
-    ) -> MarkovJumpParticleFilter:
-        """Build a Markov jump particle filter over this GDBN's fitted levels.
-
-        Parameters
-        ----------
-        table : TransitionTable, optional
-            Replaces the fitted table (e.g. a jammed-hypothesis table over the
-            same letters).
-        **kwargs
-            Passed to :class:`~gdbn.mjpf.MarkovJumpParticleFilter`
-            (``n_particles``, ``weighting``, ``diagnostic_power``, ...).
-
-        Returns
-        -------
-        MarkovJumpParticleFilter
-        """
-        check_is_fitted(self, _FITTED)
-        table = self.table_ if table is None else table
-        if table.n_letters_ != self.n_letters_:
-            raise ValueError(
-                f"table must have {self.n_letters_} letters like the vocabulary; got "
-                f"{table.n_letters_}"
-            )
-        params: dict[str, Any] = {"use_durations": self.durations}
-        params.update(kwargs)
-        return MarkovJumpParticleFilter(
-            table,
-            self.letter_means_,
-            self.letter_covs_,
-            drift=self.drift_,
-            transition_matrix=self.transition_matrix_,
-            process_cov=self.process_cov_,
-            observation_matrix=self.observation_matrix_,
-            observation_cov=self.observation_cov_,
-            initial_cov=self.initial_cov_,
-            **params,
-        )
-
-    def filter(
-        self,
-        observations: Any,
-        n_particles: int = 1000,
-        weighting: str = "likelihood",
-        seed: int = 0,
-        **kwargs: Any,
-    ) -> FilterRun:
-        """Run the Markov jump particle filter over a raw sequence.
-
-        Parameters
-        ----------
-        observations : array-like
-            Raw sequence (like the training ones); NaN samples are dropouts.
-        n_particles : int
-            Number of particles.
-        weighting : {"likelihood", "diagnostic", "both"}
-            Particle weighting (see :class:`~gdbn.mjpf.MarkovJumpParticleFilter`).
-        seed : int
-            Seed of the filter's generator.
-        **kwargs
-            Passed to :meth:`make_filter`.
-
-        Returns
-        -------
-        FilterRun
-            Per-step abnormalities, letter posteriors, ... of shape (T, ...).
-        """
-        z = self._features(observations, allow_nan=True)
-        mjpf = self.make_filter(n_particles=n_particles, weighting=weighting, **kwargs)
-        return mjpf.run(z, seed=seed)
-
-    def abnormality(self, observations: Any, kind: str = "kl", **kwargs: Any) -> torch.Tensor:
-        """Per-step abnormality along a raw sequence.
-
-        Parameters
-        ----------
-        observations : array-like
-            Raw sequence.
-        kind : {"kl", "observation", "letter"}
-            ``"kl"``: discrete KL abnormality between predicted letters and the
-            diagnostic message (eq. 18); ``"observation"``: Bhattacharyya
-            distance between the predicted and observed state; ``"letter"``:
-            between the prediction and the particle's letter Gaussian.
-        **kwargs
-            Passed to :meth:`filter`.
-
-        Returns
-        -------
-        Tensor of shape (T,)
-            NaN at missing observations.
-
-        References
-        ----------
-        Krayani et al., eqs. (16), (18).
-        """
-        check_option(kind, "kind", ("kl", "observation", "letter"))
-        run = self.filter(observations, **kwargs)
-        return {
-            "kl": run.abnormality,
-            "observation": run.observation_distance,
-            "letter": run.letter_distance,
-        }[kind]
-
-    def __repr__(self) -> str:
+    def __repr__(self, N_CHAR_MAX: int = 700) -> str:
+        # scikit-learn's parameter repr, plus the vocabulary size once fitted.
+        text = super().__repr__(N_CHAR_MAX)
         K = getattr(self, "n_letters_", None)
-        return f"{type(self).__name__}(max_letters={self.max_letters}, n_letters_={K})"
+        return text if K is None else f"{text[:-1]}{', ' if text[-2] != '(' else ''}n_letters_={K})"

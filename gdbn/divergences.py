@@ -16,7 +16,7 @@ means is the common case inside the particle filter).
 References
 ----------
 Krayani et al., eqs. (16), (18), (19): the KL abnormalities ``A(w_k)``,
-``A_t^sig`` and ``A^jam`` (numbered as in DESIGN.md); the diagnostic message and
+``A_t^sig`` and ``A^jam`` (``docs/design.md``, "Equation numbering"); the diagnostic message and
 the Bhattacharyya distance follow the Markov jump particle filter of
 Baydoun et al. (2018).
 """

@@ -141,8 +141,10 @@ def test_abnormality_rises_off_the_vocabulary(fitted):
     nominal = level_sequences(1, seed=11)[0]
     odd = nominal.copy()
     odd[60:90] = 1.5 + 0.1 * np.random.default_rng(0).normal(size=30)  # between two levels
-    a = fitted.abnormality(nominal, n_particles=300)
-    b = fitted.abnormality(odd, n_particles=300)
+    # The discrete KL abnormality this test was written for (the default is
+    # now "observation"; see GDBN.abnormality).
+    a = fitted.abnormality(nominal, kind="kl", n_particles=300)
+    b = fitted.abnormality(odd, kind="kl", n_particles=300)
     assert b[62:90].mean() > 2 * a[62:90].mean()
 
 
