@@ -2,7 +2,7 @@
 
 The top-level package is the model-agnostic GDBN framework (growing neural gas
 vocabularies, transition tables, divergences, Kalman attractors, the Markov
-jump particle filter and the ``GDBN`` base class). The UAV anti-jamming
+jump particle filters and the ``GDBN`` base class). The UAV anti-jamming
 application lives in the subpackages ``gdbn.datasets`` (world simulator,
 expert, demonstration data), ``gdbn.models`` (the three dictionaries) and
 ``gdbn.inference`` (the online agent and baselines).
@@ -58,6 +58,7 @@ _LAZY = {
     "ParticleState": "gdbn.mjpf",
     "StepInfo": "gdbn.mjpf",
     "FilterRun": "gdbn.mjpf",
+    "ModelParticleFilter": "gdbn.model_filter",
     "kl_categorical": "gdbn.divergences",
     "kl_gaussian": "gdbn.divergences",
     "symmetric_kl": "gdbn.divergences",

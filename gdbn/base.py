@@ -174,21 +174,29 @@ class GDBN(GDBNFitting, GDBNFiltering, BaseEstimator, ABC):
     table_ : TransitionTable
         ``P(S_t | S_{t-1})`` (with ``hazard_`` if ``durations``).
     transition_matrix_ : Tensor of shape (d, d)
-        ``A`` (identity).
+        ``A`` (identity unless :meth:`fit_dynamics` learns another).
     drift_ : Tensor of shape (K, d)
         ``U_S``: mean of ``x_t - x_{t-1}`` over steps spent in letter ``S``.
     process_cov_ : Tensor of shape (d, d)
         ``Q``: pooled covariance of the residuals ``x_t - x_{t-1} - U_{S_t}``.
-    observation_matrix_ : Tensor of shape (d, d)
-        ``H`` (identity: the generalized state is observed).
-    observation_cov_ : Tensor of shape (d, d)
-        ``R``.
+    observation_matrix_ : Tensor of shape (m, d)
+        ``H`` (identity by default: the generalized state is observed).
+    observation_cov_ : Tensor of shape (m, m)
+        ``R``. Both are set by :meth:`fit_observation`; a variant that
+        replaces the observation level sets its own attributes there instead.
     initial_cov_ : Tensor of shape (d, d)
         Prior covariance of ``x_0`` around its letter's mean (the pooled
         within-letter covariance).
 
     Notes
     -----
+    To write a variant: fill in :meth:`letter_features`; change a level's
+    distribution by overriding its ``*_dist`` helper (or the level method
+    itself, which the general filter honours too); learn the parameters it
+    needs in the fit hooks :meth:`fit_dynamics` / :meth:`fit_observation`;
+    say what ``z_t`` observes with :meth:`observation_data`; and run
+    :func:`gdbn.testing.check_gdbn`.
+
     ``GDBN`` is a scikit-learn estimator: ``__init__`` stores its arguments
     only, so ``get_params`` / ``set_params`` / ``sklearn.base.clone`` work on
     every variant whose ``__init__`` does the same.

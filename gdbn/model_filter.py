@@ -204,7 +204,7 @@ class ModelParticleFilter:
     # ------------------------------------------------------------------ steps
 
     def _seed(self, generator: torch.Generator | None) -> int:
-        return int(torch.randint(2**62, (), generator=generator))
+        return int(torch.randint(2**32, (), generator=generator))  # numpy seeds are 32-bit
 
     def init(
         self, n_particles: int | None = None, generator: torch.Generator | None = None
