@@ -183,3 +183,40 @@ def test_base_site_families_match_the_dictionary_draws(md):
     assert set(fam) == {"letter", "velocity", "x"}
     assert torch.equal(fam["letter"], out["letters"]) and torch.equal(fam["x"], out["x"])
     torch.testing.assert_close(fam["velocity"], md.letter_velocities_[out["letters"]])
+
+
+@pytest.mark.statistical
+def test_enumeration_marginalises_token_and_word(md):
+    # Time runs under the base's pyro.markov, so the letters enumerate with
+    # recycled dims: infer_discrete and TraceEnum_ELBO work on the model.
+    from pyro.infer import TraceEnum_ELBO, config_enumerate, infer_discrete
+
+    md, _ = md
+    n = 20
+    model = config_enumerate(md.model, default="parallel")
+    # MAP (temperature 0) token and word of seeded flights: a flown word's
+    # positions identify it (fixed seeds; words differ by far more than the
+    # per-step noise Sigma).
+    for token, seed in ((1, 0), (2, 1), (3, 2)):
+        truth = md.generate(n, seed=seed, token=token)
+        decoded = infer_discrete(model, first_available_dim=-1, temperature=0)
+        out = decoded(n, positions=truth["x"])
+        assert int(out["j"]) == token and int(out["word"]) == int(truth["word"])
+    # The enumerated evidence log p(x_{0:n}) equals the sum over every
+    # (token, word) pair of the conditioned trace's joint density (exact up
+    # to float64 rounding).
+    truth = md.generate(n, seed=8, token=2)
+    loss = TraceEnum_ELBO(max_plate_nesting=0).loss(
+        model, lambda *a, **k: None, n, positions=truth["x"]
+    )
+    terms = []
+    for j in range(md.n_tokens):
+        for w in range(len(md.words_of(j))):
+            data = {"j": torch.tensor(j), "word": torch.tensor(w)}
+            tr = poutine.trace(poutine.condition(md.model, data=data)).get_trace(
+                n, positions=truth["x"]
+            )
+            terms.append(tr.log_prob_sum())
+    torch.testing.assert_close(
+        torch.tensor(-loss, dtype=torch.float64), torch.logsumexp(torch.stack(terms), 0)
+    )
