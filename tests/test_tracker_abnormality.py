@@ -58,9 +58,12 @@ def ratio(model, anomaly, seed):
 @pytest.mark.statistical
 @pytest.mark.parametrize("anomaly", ["faster_turns", "double_speed", "zigzag"])
 def test_default_abnormality_rises_on_regime_changes(tracker, anomaly):
-    # Seeded (training data seed 0, test tracks seeds 5 and 6, filter seed 0).
-    # Measured ratios over test-track seeds 0-9: faster turns >= 6, doubled
-    # speed >= 9, zig-zag >= 5; the bound 2 leaves a factor 2.5 of margin.
-    # The paper's KL abnormality, the old default, gave 1.2-1.8 here.
-    for seed in (5, 6):
-        assert ratio(tracker, anomaly, seed) >= 2.0
+    # Seeded: training data seed 0, test tracks seeds 0-5, filter seed 0.
+    # Measured ratios (anomalous segment mean / nominal mean) over those
+    # tracks: faster turns 2.9-10.1 (lowest where the segment is mostly
+    # cruise, which a faster turn rate leaves unchanged), doubled speed
+    # 6.8-13.1, zig-zag 5.1-7.4; the bound 2 is 1.4, 3.4 and 2.5 times below
+    # the lowest. The paper's KL abnormality (the default before issue 11)
+    # gave 0.71-1.83, 1.5-3.25 and 0.88-1.52 on the same tracks.
+    for seed in range(6):
+        assert ratio(tracker, anomaly, seed) >= 2.0, seed
