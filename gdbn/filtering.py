@@ -37,7 +37,8 @@ class GDBNFiltering:
     :meth:`make_filter` picks the filter: the Rao-Blackwellised
     :class:`~gdbn.mjpf.MarkovJumpParticleFilter` when the variant keeps the
     base's linear-Gaussian levels (:meth:`~gdbn.base.GDBN.uses_kalman_levels`),
-    where it is exact and about twenty times faster, else
+    where it is exact and faster (1.2 vs 3.7 ms per step at 1000 particles
+    and 13 letters, measured on a shared 2-core machine), else
     :class:`ModelParticleFilter` over the variant's own levels.
     """
 

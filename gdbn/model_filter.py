@@ -141,7 +141,8 @@ class ModelParticleFilter:
     ``D_B(N(H x_i, R), N(z_t, R))``, the Rao-Blackwellised filter's distance
     with a point-mass particle. ``letter_distance`` is the Mahalanobis term
     ``|x_i - mean_S|^2 / 8`` of ``D_B`` under the letter's covariance.
-    A Pyro trace per step costs about a millisecond: the Kalman path is the
+    Two Pyro traces per step cost about 3-4 ms at 1000 particles (three times
+    the Kalman path on the same model): the Kalman path is the
     one to fly online.
     """
 
