@@ -301,3 +301,17 @@ def test_declared_kalman_levels_are_checked():
     assert "site_densities" in report["checks"]
     with pytest.raises(GDBNCheckError, match=r"\[site_densities\] site 'x_1'"):
         check_gdbn(Liar(max_letters=4), train, n_steps=5, n_samples=20, n_particles=50)
+
+
+def test_abnormality_kinds_read_the_filter_run():
+    rng = np.random.default_rng(4)
+    model = LevelGDBN(max_letters=4).fit([level_sequence(80, rng) for _ in range(6)])
+    seq = level_sequence(40, np.random.default_rng(5))
+    seq[10] = np.nan
+    run = model.filter(seq, n_particles=100, seed=0)
+    torch.testing.assert_close(model.abnormality(seq, n_particles=100), run.observation_distance,
+                               equal_nan=True)
+    surprise = model.abnormality(seq, kind="surprise", n_particles=100)
+    assert torch.isnan(surprise[10]) and torch.equal(surprise[:10], -run.log_evidence[:10])
+    with pytest.raises(ValueError, match="kind must be one of"):
+        model.abnormality(seq, kind="entropy")
