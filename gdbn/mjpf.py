@@ -1,6 +1,9 @@
-"""The Markov jump particle filter (MJPF) and its abnormality signals.
+"""The Rao-Blackwellised Markov jump particle filter (MJPF) and its abnormality signals.
 
-This module owns inference in a fitted GDBN: :class:`MarkovJumpParticleFilter`
+This module owns the exact fast path of GDBN filtering, used while a
+variant keeps the base's linear-Gaussian levels (the general path over any
+variant's own levels is :mod:`gdbn.model_filter`; a test checks they agree
+within Monte Carlo error): :class:`MarkovJumpParticleFilter`
 propagates ``N`` particles, each carrying a letter (discrete superstate, with
 the time already spent in it) and a Kalman filter over the continuous state.
 One step, batched over particles in a handful of torch operations:
