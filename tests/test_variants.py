@@ -315,3 +315,27 @@ def test_abnormality_kinds_read_the_filter_run():
     assert torch.isnan(surprise[10]) and torch.equal(surprise[:10], -run.log_evidence[:10])
     with pytest.raises(ValueError, match="kind must be one of"):
         model.abnormality(seq, kind="entropy")
+
+
+class Pushed(CVByHook):
+    """Constant velocity plus a per-call push read from the context."""
+
+    def state_dist(self, state):
+        base = super().state_dist(state)
+        return dist.MultivariateNormal(base.loc + state["push"], base.covariance_matrix)
+
+
+def test_model_path_reads_per_call_context():
+    model, seq = fit_cv(Pushed)
+    push = torch.tensor([0.0, 0.5], dtype=f64)
+    pushed = model.filter(seq, n_particles=2000, context={"push": push})
+    still = model.filter(seq, n_particles=20_000, context={"push": torch.zeros(2, dtype=f64)})
+    ref = cv_reference(model, seq)  # push = 0: the constant-velocity Kalman filter
+    # Tolerance as in test_constant_velocity_variant_is_the_kalman_filter.
+    assert (still.state_mean - ref.mean).abs().max() < 0.15
+    # A push of 0.5 per step on the velocity, which the data does not have:
+    # the log likelihood of the run falls (by 94 nats with seed 0; the bound
+    # 10 is far outside the Monte Carlo error of either run, sd ~0.2-0.6).
+    assert pushed.log_evidence.sum() < still.log_evidence.sum() - 10
+    with pytest.raises(KeyError, match="push"):
+        model.filter(seq, n_particles=10)
