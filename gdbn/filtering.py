@@ -20,6 +20,7 @@ import math
 from typing import Any
 
 import torch
+from pyro import poutine
 
 from gdbn._checks import check_is_fitted, check_option
 from gdbn.fitting import FITTED
@@ -203,11 +204,12 @@ class GDBNFiltering:
         """``log p(z_t | S)`` for every letter: the model's diagnostic message, unnormalised.
 
         The general filter's ``lambda(S)`` when a variant replaces the
-        observation level. The default averages the variant's
-        :meth:`observation_dist` over 64 fixed draws ``x ~ N(mean_S, cov_S)``
-        of each letter's Gaussian (Monte Carlo, seeded, so it is the same at
-        every call); override it with a closed form where one exists (e.g.
-        the row of an emission table).
+        observation level. The default runs the variant's :meth:`observe`
+        (step 0, conditioned on the observation) on 64 fixed draws
+        ``x ~ N(mean_S, cov_S)`` of each letter's Gaussian and averages the
+        site's likelihood (Monte Carlo, seeded, so it is the same at every
+        call); override it with a closed form where one exists (e.g. the
+        column of an emission table).
 
         Parameters
         ----------
@@ -225,5 +227,7 @@ class GDBNFiltering:
         x = self.letter_means_ + (L @ eps).squeeze(-1)
         letters = torch.arange(K).expand(M, K)
         state = {"letter": letters, "duration": torch.ones_like(letters), "x": x}
-        lp = self.observation_dist(state).log_prob(observation)
+        with poutine.trace() as tracer, poutine.condition(data={"z_0": observation}):
+            self.observe(state, 0)
+        lp = tracer.trace.nodes["z_0"]["fn"].log_prob(observation).expand(M, K)
         return torch.logsumexp(lp, 0) - math.log(M)

@@ -368,11 +368,9 @@ def _check_site_densities(model: GDBN, trace: Any, n_steps: int) -> None:
     state: dict[str, torch.Tensor] = {}
     for t in range(n_steps):
         nodes = {k: trace.nodes[f"{k}_{t}"] for k in ("letter", "x", "z")}
-        if t == 0:
-            expected_letter = helpers.initial_letter_dist()
-        else:
-            expected_letter = helpers.letter_dist(state)
         letter = nodes["letter"]["value"]
+        _compare_site(nodes, "letter", t, lambda t=t: (
+            helpers.initial_letter_dist() if t == 0 else helpers.letter_dist(state)))
         prev = state.get("letter")
         state["letter"] = letter
         state["duration"] = (
@@ -380,23 +378,26 @@ def _check_site_densities(model: GDBN, trace: Any, n_steps: int) -> None:
             if prev is None
             else torch.where(letter == prev, state["duration"] + 1, torch.ones_like(letter))
         )
-        expected_x = helpers.initial_state_dist(state) if t == 0 else helpers.state_dist(state)
-        x = nodes["x"]["value"]
-        state["x"] = x
-        expected_z = helpers.observation_dist(state)
-        for key, expected, value in (
-            ("letter", expected_letter, letter),
-            ("x", expected_x, x),
-            ("z", expected_z, nodes["z"]["value"]),
-        ):
-            got = nodes[key]["fn"].log_prob(value)
-            want = expected.log_prob(value)
-            if not torch.allclose(got, want, rtol=1e-6, atol=1e-8):
-                _fail(
-                    "site_densities",
-                    f"site '{key}_{t}' must have its level's density (log_prob "
-                    f"{got.tolist()} != {want.tolist()}); {_site_fix(key, t)}",
-                )
+        _compare_site(nodes, "x", t, lambda t=t: (
+            helpers.initial_state_dist(state) if t == 0 else helpers.state_dist(state)))
+        state["x"] = nodes["x"]["value"]
+        _compare_site(nodes, "z", t, lambda: helpers.observation_dist(state))
+
+
+def _compare_site(nodes: dict, key: str, t: int, expected: Callable[[], Any]) -> None:
+    value = nodes[key]["value"]
+    try:
+        want = expected().log_prob(value)
+    except (NotFittedError, ValueError, RuntimeError) as exc:
+        _fail("site_densities", f"site '{key}_{t}' cannot be scored by its level's helper "
+              f"({type(exc).__name__}: {exc}); {_site_fix(key, t)}")
+    got = nodes[key]["fn"].log_prob(value)
+    if got.shape != want.shape or not torch.allclose(got, want, rtol=1e-6, atol=1e-8):
+        _fail(
+            "site_densities",
+            f"site '{key}_{t}' must have its level's density (log_prob "
+            f"{got.tolist()} != {want.tolist()}); {_site_fix(key, t)}",
+        )
 
 
 class _BaseLevels:

@@ -151,22 +151,33 @@ class SymbolGDBN(GDBN):
         return dist.Categorical(probs=self.emission_[state["letter"]])
 
 
-def fit_symbols():
+class SymbolByObserve(SymbolGDBN):
+    """The same HMM written the blunt way: an overridden ``observe``."""
+
+    observation_dist = GDBN.observation_dist  # keep the base helper
+
+    def observe(self, state, t):
+        emission = dist.Categorical(probs=self.emission_[state["letter"]])
+        state["z"] = pyro.sample(f"z_{t}", emission)
+
+
+def fit_symbols(cls=SymbolGDBN):
     rng = np.random.default_rng(0)
     data = [hmm_sample(150, rng) for _ in range(20)]
-    model = SymbolGDBN().fit([z for _, z in data], letters=[s for s, _ in data])
+    model = cls().fit([z for _, z in data], letters=[s for s, _ in data])
     return model, hmm_sample(30, np.random.default_rng(7))[1]
 
 
 @pytest.mark.statistical
-def test_categorical_observation_variant_is_the_discrete_hmm():
+@pytest.mark.parametrize("cls", [SymbolGDBN, SymbolByObserve])
+def test_categorical_observation_variant_is_the_discrete_hmm(cls):
     # Bootstrap filter over the variant's letters, N = 20000, weighted by its
     # Categorical log_prob. Measured over filter seeds 0-5: the largest error
     # of a filtered letter probability over the 90 entries was 0.020, the
     # log-evidence error had sd 0.027 (max 0.046). Tolerances 0.05 and 0.15
     # are 2.5 and 3.3 times those maxima; ignoring the emission table (uniform
     # emissions) would be off by 0.62 in the probabilities.
-    model, symbols = fit_symbols()
+    model, symbols = fit_symbols(cls)
     T = len(symbols)
     run = model.filter(symbols, n_particles=20_000, seed=0)
     probs, pi = model.table_.probs_, model.table_.initial_probs_
@@ -216,6 +227,17 @@ def test_check_gdbn_names_the_fix():
 
     with pytest.raises(GDBNCheckError, match=r"site 'x_1'.*override state_dist"):
         check_gdbn(Known(), train, n_steps=5, n_samples=20, n_particles=50)
+
+    rng = np.random.default_rng(1)
+    data = [hmm_sample(60, rng) for _ in range(6)]
+
+    class KnownSymbols(SymbolByObserve):
+        def fit(self, sequences, letters=None):
+            return super().fit(sequences, letters=[s for s, _ in data])
+
+    with pytest.raises(GDBNCheckError, match=r"site 'z_0'.*override observation_dist"):
+        check_gdbn(KnownSymbols(), [z for _, z in data], n_steps=5, n_samples=20,
+                   n_particles=50)
 
 
 # ---------------------------------------------------- fast path == general path
