@@ -135,6 +135,21 @@ class PlanDictionary(PlanModel, PlanScoring, PlanSelector, PlanState, PlanGDBN):
 
     # ------------------------------------------------------------------ fitting
 
+    def uses_kalman_levels(self) -> bool:
+        """Filter the edge-letter level with the base's exact Kalman path.
+
+        The filter's evidence is a tour's leg features (``letter_features``),
+        whose levels (edge letters, feature Gaussians, ``R``) are the base's
+        linear-Gaussian ones; the region and cost hooks only add sites that
+        the filter does not observe (docs/design.md, "The model is the engine").
+
+        Returns
+        -------
+        bool
+            True.
+        """
+        return True
+
     def _validate_params(self) -> None:
         check_scalar(self.max_letters, "max_letters", numbers.Integral, low=2)
         check_scalar(self.concentration, "concentration", numbers.Real, low=0.0)
