@@ -49,6 +49,7 @@ from gdbn._checks import check_is_fitted, check_scalar
 from gdbn.filtering import GDBNFiltering
 from gdbn.fitting import FITTED, GDBNFitting
 from gdbn.gng import GrowingNeuralGas
+from gdbn.state import StateDictMixin
 
 __all__ = ["GDBN", "LEVEL_METHODS", "generalized_state", "sample_site_families"]
 
@@ -138,7 +139,7 @@ def generalized_state(sequence: Any, dt: float = 1.0) -> torch.Tensor:
     return torch.cat([x, torch.cat([dx[:1], dx], dim=0)], dim=-1)
 
 
-class GDBN(GDBNFitting, GDBNFiltering, BaseEstimator, ABC):
+class GDBN(StateDictMixin, GDBNFitting, GDBNFiltering, BaseEstimator, ABC):
     """Abstract Generalized Dynamic Bayesian Network.
 
     Parameters

@@ -22,14 +22,14 @@ from gdbn.state import (
 from gdbn.transitions import TransitionTable
 
 
-class LevelGDBN(StateDictMixin, GDBN):
+class LevelGDBN(GDBN):
     """A sensor at one of three levels; letters learned by the GNG."""
 
     def letter_features(self, sequence):
         return generalized_state(sequence)
 
 
-class KnownLetterGDBN(StateDictMixin, GDBN):
+class KnownLetterGDBN(GDBN):
     """Letters given to fit: no vocabulary learner (vocabulary_ is None)."""
 
     def letter_features(self, sequence):
