@@ -258,7 +258,7 @@ def _check_fitted_attributes(model: GDBN) -> None:
             _fail("fitted_attributes", f"table_.{name} must be row-stochastic over {K} letters "
                   "(fit the table with TransitionTable(...).fit or from_probs)")
     # Letter graph: every letter must be reachable from a possible first letter.
-    graph = nx.from_numpy_array((table.probs_ > 0).numpy().astype(float), create_using=nx.DiGraph)
+    graph = table.to_networkx(threshold=0.0)  # every positive transition
     starts = torch.nonzero(table.initial_probs_ > 0).flatten().tolist()
     reached = set(starts).union(*(nx.descendants(graph, s) for s in starts))
     if len(reached) < K:
