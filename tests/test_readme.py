@@ -38,3 +38,10 @@ def test_readme_python_examples_run(tmp_path, monkeypatch, capsys):
         except Exception as exc:  # re-raised with the block that failed
             raise AssertionError(f"README python block {i + 1} failed:\n{block}") from exc
     assert capsys.readouterr().out  # the examples show their results
+    # What the examples claim. The variant's default abnormality rises on the
+    # regime change (seeded; 10.7x when written, the tracker test asks >= 2x).
+    score = namespace["score"]
+    assert float(score[160:].mean() / score[10:150].mean()) > 2.0
+    # one point x 2 seeds x (expert, bai, and the unaware reference tour)
+    assert namespace["report"].flights == 6
+    assert namespace["idata"].posterior["jammer_x"].dims[:2] == ("chain", "draw")
