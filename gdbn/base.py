@@ -45,7 +45,7 @@ import torch
 from pyro import poutine
 from sklearn.base import BaseEstimator
 
-from gdbn._checks import check_is_fitted, check_scalar
+from gdbn._checks import check_is_fitted, check_option, check_scalar
 from gdbn.filtering import GDBNFiltering
 from gdbn.fitting import FITTED, GDBNFitting
 from gdbn.gng import GrowingNeuralGas
@@ -504,6 +504,49 @@ class GDBN(StateDictMixin, GDBNFitting, GDBNFiltering, BaseEstimator, ABC):
                 )
                 self.observe(state, t)
         return state
+
+    def trace_level(
+        self,
+        level: str,
+        state: dict[str, Any],
+        t: int,
+        *,
+        n_particles: int | None = None,
+        data: dict[str, Any] | None = None,
+    ) -> Any:
+        """Run one level method at step ``t`` under Pyro's trace: what the filters call.
+
+        Together with :meth:`model` this is where the per-step sites are
+        plated and conditioned; the particle filters step a variant through it
+        instead of writing their own plate or condition code.
+
+        Parameters
+        ----------
+        level : {"init", "transition", "observe"}
+        state : dict
+            Updated in place by the level method.
+        t : int
+        n_particles : int, optional
+            Runs the level under ``pyro.plate("particles", n_particles)``.
+        data : dict of str to Tensor, optional
+            Site values to condition (e.g. ``{"z_t": z}``).
+
+        Returns
+        -------
+        pyro.poutine.Trace
+        """
+        check_option(level, "level", ("init", "transition", "observe"))
+        plate = (
+            contextlib.nullcontext()
+            if n_particles is None
+            else pyro.plate("particles", n_particles, dim=-1)
+        )
+        with poutine.trace() as tracer, poutine.condition(data=dict(data or {})), plate:
+            if level == "init":
+                self.init(state)
+            else:
+                getattr(self, level)(state, t)
+        return tracer.trace
 
     def generate(self, n_steps: int, seed: int = 0, n_samples: int | None = None) -> dict:
         """Sample the model and stack every per-step site over time.

@@ -20,7 +20,6 @@ import math
 from typing import Any
 
 import torch
-from pyro import poutine
 
 from gdbn._checks import check_is_fitted, check_option
 from gdbn.fitting import FITTED
@@ -227,7 +226,6 @@ class GDBNFiltering:
         x = self.letter_means_ + (L @ eps).squeeze(-1)
         letters = torch.arange(K).expand(M, K)
         state = {"letter": letters, "duration": torch.ones_like(letters), "x": x}
-        with poutine.trace() as tracer, poutine.condition(data={"z_0": observation}):
-            self.observe(state, 0)
-        lp = tracer.trace.nodes["z_0"]["fn"].log_prob(observation).expand(M, K)
+        trace = self.trace_level("observe", state, 0, data={"z_0": observation})
+        lp = trace.nodes["z_0"]["fn"].log_prob(observation).expand(M, K)
         return torch.logsumexp(lp, 0) - math.log(M)

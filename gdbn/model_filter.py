@@ -34,7 +34,6 @@ import math
 import numbers
 from typing import Any, NamedTuple
 
-import pyro
 import torch
 from pyro import poutine
 
@@ -248,12 +247,9 @@ class ModelParticleFilter:
         # Draw every particle's step t from the variant's own level method.
         N, t = cloud.log_weight.shape[0], cloud.t
         state = dict(cloud.state)
-        with poutine.trace() as tracer, pyro.plate("particles", N, dim=-1):
-            if t == 0:
-                self.gdbn.init(state)
-            else:
-                self.gdbn.transition(state, t)
-        site = tracer.trace.nodes.get(f"letter_{t}")
+        level = "init" if t == 0 else "transition"
+        trace = self.gdbn.trace_level(level, state, t, n_particles=N)
+        site = trace.nodes.get(f"letter_{t}")
         rows = None if site is None else _letter_rows(site["fn"], N, self.n_letters)
         letter = _as_batch(state["letter"], N)
         if t == 0:
@@ -269,14 +265,12 @@ class ModelParticleFilter:
         # Weight by the variant's observation site, conditioned on z_t.
         N = state["letter"].shape[0]
         name = f"z_{t}"
-        with poutine.trace() as tracer, poutine.condition(data={name: z}):
-            with pyro.plate("particles", N, dim=-1):
-                self.gdbn.observe(state, t)
-        site = tracer.trace.nodes.get(name)
+        trace = self.gdbn.trace_level("observe", state, t, n_particles=N, data={name: z})
+        site = trace.nodes.get(name)
         if site is None or not site["is_observed"]:
             raise ValueError(
                 f"{type(self.gdbn).__name__}.observe must sample the site {name!r}; got sites "
-                f"{[k for k in tracer.trace.nodes if not k.startswith('_')]}"
+                f"{[k for k in trace.nodes if not k.startswith('_')]}"
             )
         loglik = _as_batch(site["fn"].log_prob(z), N).to(self.dtype)
         return loglik, site["fn"]
