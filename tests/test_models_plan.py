@@ -177,32 +177,105 @@ def test_bundle_round_trip(fitted, held_out, tmp_path):
     assert torch.equal(loaded.abnormality(points, W), fitted.abnormality(points, W))
     with pytest.raises(ValueError, match="arrays must hold"):
         PlanDictionary.from_state_dict({}, config)
-    with pytest.raises(ValueError, match="PlanDictionary state"):
-        PlanDictionary.from_state_dict(arrays, {"schema": 99})
+    with pytest.raises(ValueError, match=r"config\['schema'\] must be 1 .*; got 99"):
+        PlanDictionary.from_state_dict(arrays, {**config, "schema": 99})
+    with pytest.raises(ValueError, match=r"config\['kind'\] must be 'PlanDictionary' .*'PlanGDBN'"):
+        PlanDictionary.from_state_dict(arrays, {**config, "kind": "PlanGDBN"})
+    short = {**arrays, "cost_mean": arrays["cost_mean"][:-1]}
+    with pytest.raises(ValueError, match=r"arrays\['cost_mean'\] must have shape"):
+        PlanDictionary.from_state_dict(short, config)
 
 
-def test_schema_1_bundle_from_before_the_subpackage_loads(fitted, held_out):
-    # tests/data/plan_bundle_schema1 was written by the single-module
-    # PlanDictionary (before it became a GDBN subclass in models/plan/) from
-    # the same seeded training set as `fitted`: the on-disk format still
-    # loads, and to the same dictionary bit for bit.
-    from gdbn.bundle import read_bundle
+def test_state_dict_follows_the_convention(fitted, held_out):
+    # gdbn.state: kind + schema, strict JSON, the table as its own part, and
+    # a reloaded dictionary whose every seeded output equals the fitted one's.
+    from gdbn.state import SCHEMA
+    from gdbn.transitions import TransitionTable
 
-    root = pathlib.Path(__file__).parent / "data" / "plan_bundle_schema1"
-    arrays, manifest = read_bundle(root, "gdbn-plan-dictionary")
-    loaded = PlanDictionary.from_state_dict(arrays, manifest["meta"]["plan"])
-    a, config = fitted.state_dict()
-    b, config_b = loaded.state_dict()
-    assert config == config_b and a.keys() == b.keys()
-    for key in a:
-        assert torch.equal(a[key], b[key]), key
+    arrays, config = fitted.state_dict()
+    assert config["kind"] == "PlanDictionary" and config["schema"] == SCHEMA
+    text = json.dumps(config, allow_nan=False)  # strict JSON: no NaN, no infinity
+    assert config["parts"]["table"]["kind"] == "TransitionTable"
+    assert config["parts"]["vocabulary"] is None  # the prototypes are arrays of the GDBN
+    assert {"cost_mean", "cost_var", "vocabulary_nodes", "table.probs"} <= arrays.keys()
+    loaded = PlanDictionary.from_state_dict(
+        {k: v.clone() for k, v in arrays.items()}, json.loads(text)
+    )
+    again, config_again = loaded.state_dict()
+    assert config_again == json.loads(text) and again.keys() == arrays.keys()
+    for key in arrays:
+        assert torch.equal(again[key], arrays[key]) and again[key].dtype == arrays[key].dtype, key
+    assert isinstance(loaded.table_, TransitionTable) and loaded.table_ is not fitted.table_
+    assert loaded.reference_cost_ == fitted.reference_cost_
+    assert loaded.calibration_ == fitted.calibration_ and loaded.n_missions_ == fitted.n_missions_
     points, order = held_out[2]
     W = two_opt_neighbours(order, relocations=True)
-    assert torch.equal(loaded.abnormality(points, W), fitted.abnormality(points, W))
+    for name, value in fitted.abnormality_terms(points, W).items():
+        assert torch.equal(loaded.abnormality_terms(points, W)[name], value), name
     assert torch.equal(
         loaded.sample_orders(points, 6, seed=2, prefix=order[:3]),
         fitted.sample_orders(points, 6, seed=2, prefix=order[:3]),
     )
+    a = fitted.select_plan(points, n_samples=8, max_rounds=1, seed=3)
+    b = loaded.select_plan(points, n_samples=8, max_rounds=1, seed=3)
+    assert torch.equal(a.order, b.order) and torch.equal(a.candidates, b.candidates)
+    assert torch.equal(a.scores, b.scores) and a.abnormality == b.abnormality
+    ga, gb = fitted.generate(8, seed=4, n_samples=3), loaded.generate(8, seed=4, n_samples=3)
+    assert ga.keys() == gb.keys()
+    for name in ga:
+        assert torch.equal(torch.as_tensor(ga[name]), torch.as_tensor(gb[name])), name
+    # The base's particle filter over the expert tour's legs.
+    sequence = torch.as_tensor(np.asarray(points))[torch.as_tensor(order)].numpy()
+    fa = fitted.filter(sequence, n_particles=50, seed=5)
+    fb = loaded.filter(sequence, n_particles=50, seed=5)
+    for name in ("abnormality", "letter_probs", "state_mean", "log_evidence"):
+        assert torch.equal(getattr(fa, name), getattr(fb, name)), name
+
+
+def test_plan_gdbn_round_trips_through_its_own_state_dict(held_out):
+    # The generic face keeps the base's fields plus the stored prototypes.
+    sequences = [np.asarray(points)[np.asarray(order)] for points, order in held_out]
+    model = PlanGDBN(max_letters=6, random_state=0).fit(sequences)
+    arrays, config = model.state_dict()
+    assert config["kind"] == "PlanGDBN" and {"vocabulary_nodes", "feature_weights"} <= set(arrays)
+    loaded = PlanGDBN.from_state_dict(arrays, json.loads(json.dumps(config, allow_nan=False)))
+    assert torch.equal(loaded.encode(sequences[0]), model.encode(sequences[0]))
+    fa = model.filter(sequences[1], n_particles=40, seed=7)
+    fb = loaded.filter(sequences[1], n_particles=40, seed=7)
+    assert torch.equal(fa.abnormality, fb.abnormality)
+    assert torch.equal(fa.letter_probs, fb.letter_probs)
+    with pytest.raises(ValueError, match=r"config\['kind'\] must be 'PlanDictionary'"):
+        PlanDictionary.from_state_dict(arrays, config)
+
+
+def test_bundle_from_before_the_convention_is_refused(fitted, tmp_path):
+    # tests/data/plan_bundle_schema1 was written by the single-module
+    # PlanDictionary (config {"schema": 1, "class": "PlanDictionary"}, no
+    # "kind"): its layout is not the gdbn.state convention, so it is refused
+    # with an error that names what was expected and what was found, directly
+    # and through WorldModel.load.
+    from gdbn.bundle import BundleError, read_bundle, write_bundle
+    from gdbn.models.world import WORLD_MODEL_KIND, WorldModel
+
+    root = pathlib.Path(__file__).parent / "data" / "plan_bundle_schema1"
+    arrays, manifest = read_bundle(root, "gdbn-plan-dictionary")
+    old = manifest["meta"]["plan"]
+    assert "kind" not in old and old["class"] == "PlanDictionary"
+    expected = r"config\['kind'\] must be 'PlanDictionary'.*class='PlanDictionary', schema=1"
+    with pytest.raises(ValueError, match=expected):
+        PlanDictionary.from_state_dict(arrays, old)
+    # A world bundle whose plan part is the old one: the plan part is rebuilt
+    # first, so its refusal is the load's error.
+    meta = {
+        "random_state": 0,
+        "training": {},
+        "dictionaries": {"plan": old, "motion": {}, "signal": {}},
+    }
+    path = write_bundle(
+        tmp_path / "world", WORLD_MODEL_KIND, {f"plan.{k}": v for k, v in arrays.items()}, meta
+    )
+    with pytest.raises(BundleError, match="the plan dictionary cannot be rebuilt: " + expected):
+        WorldModel.load(path)
 
 
 def test_fit_uses_the_mission_subset(plan_datasets):

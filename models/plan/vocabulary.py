@@ -69,6 +69,14 @@ class PlanGDBN(GDBN):
     Krayani et al., Section III-B, Fig. 4(a).
     """
 
+    # The base's state-dict fields plus the stored vocabulary (gdbn.state,
+    # docs/design.md, "State dicts"); vocabulary_ itself is None once fitted.
+    state_arrays: tuple[str, ...] = (
+        *GDBN.state_arrays,
+        "vocabulary_nodes_",
+        "feature_weights_",
+    )
+
     def __init__(
         self,
         *,
