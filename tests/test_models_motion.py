@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+import json
 import math
 
 import numpy as np
@@ -21,6 +23,7 @@ from gdbn.models.motion import (
     evasive_legs,
     path_risk,
 )
+from gdbn.state import SCHEMA
 from gdbn.testing import check_gdbn
 
 TRAIN_SEED, HELD_OUT_SEED = 2024, 9090  # disjoint mission seeds
@@ -137,7 +140,9 @@ def test_not_fitted_and_parameter_errors(fitted, motion_datasets):
         fitted.candidate_paths(1, [0, np.nan], [100, 0], [50, 0])
     with pytest.raises(ValueError, match="radius_m"):
         fitted.nearest_token(-1.0, 0.5)
-    with pytest.raises(ValueError, match="kind 'motion-dictionary'"):
+    with pytest.raises(
+        ValueError, match=r"config\['kind'\] must be 'MotionDictionary'.*got 'plan'"
+    ):
         MotionDictionary.from_state_dict({}, {"kind": "plan"})
 
 
@@ -272,6 +277,76 @@ def test_state_round_trip_through_a_bundle(fitted, held_legs, tmp_path):
     assert torch.equal(ra, rb)
     ea, eb = fitted.execute(a.paths[:2]), twin.execute(b.paths[:2])
     assert all(torch.equal(x, y) for x, y in zip(ea, eb, strict=True))
+
+
+def _same_arrays(a, b):
+    assert a.keys() == b.keys()
+    for k in a:
+        assert a[k].dtype == b[k].dtype and a[k].shape == b[k].shape, k
+        # equal_nan: word_offset is NaN for the nominal word.
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, equal_nan=True, msg=k)
+
+
+def test_state_dict_follows_the_convention_and_round_trips(fitted, held_legs):
+    arrays, config = fitted.state_dict()
+    assert config["kind"] == "MotionDictionary" and config["schema"] == SCHEMA
+    letters = config["parts"]["letters"]
+    assert letters["kind"] == "MotionLetters" and letters["schema"] == SCHEMA
+    assert letters["parts"]["vocabulary"]["kind"] == "GrowingNeuralGas"
+    assert letters["parts"]["table"]["kind"] == "TransitionTable"
+    assert "letters.vocabulary.nodes" in arrays and "letters.table.probs" in arrays
+    text = json.dumps(config, allow_nan=False)  # strict JSON, as the bundle stores it
+    twin = MotionDictionary.from_state_dict(arrays, json.loads(text))
+    _same_arrays(arrays, twin.state_dict()[0])
+    assert twin.get_params() == {**fitted.get_params(), "scales": list(fitted.scales)}
+    # The base levels are bound from the restored letters, as after fitting.
+    assert twin.table_ is twin.letters_.table_ and twin.vocabulary_ is twin.letters_.vocabulary_
+    for name in ("drift_", "observation_cov_", "initial_cov_", "letter_means_"):
+        assert torch.equal(getattr(fitted, name), getattr(twin, name)), name
+    leg = next(lg for lg in held_legs if len(lg.jammers) > 1)
+    args = (leg.start_xy, leg.end_xy, leg.jammer_xy, leg.radius_m, leg.power_w)
+    assert torch.equal(fitted.plan_leg(*args), twin.plan_leg(*args))
+    word = leg.velocity_word()
+    assert torch.equal(fitted.encode(word), twin.encode(word))
+    ra = fitted.abnormality(word, n_particles=50, seed=2)
+    assert torch.equal(ra, twin.abnormality(word, n_particles=50, seed=2))
+    ga, gb = fitted.generate(9, seed=5, token=1), twin.generate(9, seed=5, token=1)
+    assert all(torch.equal(ga[k], gb[k]) for k in ga)
+    # The vocabulary's adaptation state is restored too: partial_fit continues alike.
+    more = fitted.letters_.letter_features(word).numpy()
+    a = copy.deepcopy(fitted.letters_.vocabulary_).partial_fit(more)
+    b = twin.letters_.vocabulary_.partial_fit(more)
+    np.testing.assert_array_equal(a.nodes_, b.nodes_)
+
+
+def test_state_dict_refuses_old_and_broken_states_clearly(fitted):
+    arrays, config = fitted.state_dict()
+    old = {"kind": "motion-dictionary", "schema": 1, "params": config["params"]}
+    with pytest.raises(
+        ValueError,
+        match=r"config\['kind'\] must be 'MotionDictionary' to rebuild a MotionDictionary; "
+        r"got 'motion-dictionary'",
+    ):
+        MotionDictionary.from_state_dict(arrays, old)
+    with pytest.raises(ValueError, match=r"config\['schema'\] must be 1.*got 2"):
+        MotionDictionary.from_state_dict(arrays, {**config, "schema": 2})
+    no_letters = {**config, "parts": {}}
+    with pytest.raises(ValueError, match=r"parts \['letters'\].*parts \[\]"):
+        MotionDictionary.from_state_dict(arrays, no_letters)
+    fitted_less = {**config, "fitted": {k: v for k, v in config["fitted"].items() if k != "step_m"}}
+    with pytest.raises(ValueError, match=r"missing fitted \['step_m'\]"):
+        MotionDictionary.from_state_dict(arrays, fitted_less)
+    with pytest.raises(ValueError, match=r"missing \['grid'\]"):
+        MotionDictionary.from_state_dict({k: v for k, v in arrays.items() if k != "grid"}, config)
+    short = {**arrays, "word_heights": arrays["word_heights"][:, 1:]}
+    with pytest.raises(ValueError, match=r"arrays\['word_heights'\] must have shape"):
+        MotionDictionary.from_state_dict(short, config)
+    with pytest.raises(ValueError, match=r"arrays must hold .*MotionLetters"):
+        MotionDictionary.from_state_dict(
+            {k: v for k, v in arrays.items() if k != "letters.drift"}, config
+        )
+    with pytest.raises(NotFittedError):
+        MotionDictionary().state_dict()
 
 
 # ------------------------------------------------------------------ transfer

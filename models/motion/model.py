@@ -6,10 +6,10 @@ token latent ``j`` of eq. (13) and a word of it (:meth:`MotionDictionary.init`),
 the word's spelled velocity letters and the Kalman attractor of eq. (14),
 ``x_{t+1} = x_t + alpha l_t^v dt + eps_t`` (:meth:`MotionDictionary.transition`);
 the base's :meth:`~gdbn.base.GDBN.model` unrolls, plates and conditions them.
-Fitting, word transfer and execution come from the mixins of
-:mod:`~gdbn.models.motion.fitting`, :mod:`~gdbn.models.motion.candidates`
-and :mod:`~gdbn.models.motion.execution`; see ``docs/design.md``, "The model
-is the engine" and "Equation numbering".
+Fitting, word transfer, execution and state dicts come from the mixins of
+:mod:`~gdbn.models.motion.fitting`, :mod:`~gdbn.models.motion.candidates`,
+:mod:`~gdbn.models.motion.execution` and :mod:`~gdbn.models.motion.state`;
+see ``docs/design.md``, "The model is the engine" and "Equation numbering".
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from gdbn.models.motion.execution import ExecutionMixin
 from gdbn.models.motion.fitting import FittingMixin
 from gdbn.models.motion.geometry import _F64
 from gdbn.models.motion.letters import velocity_features
-from gdbn.models.motion.state import motion_state, restore_fitted
+from gdbn.models.motion.state import StateMixin
 from gdbn.models.motion.tokens import TokensMixin
 from gdbn.transitions import TransitionTable
 
@@ -42,7 +42,9 @@ _FITTED = ("tokens_", "token_probs_", "word_heights_", "word_probs_", "letters_"
 _FIX_STD_M = 0.5  # position-fix standard deviation of observation_cov_ (as attractor())
 
 
-class MotionDictionary(TokensMixin, FittingMixin, CandidatesMixin, ExecutionMixin, GDBN):
+class MotionDictionary(
+    StateMixin, TokensMixin, FittingMixin, CandidatesMixin, ExecutionMixin, GDBN
+):
     """Dictionary 2: velocity words in jammer-type tokens, with the attractor that flies them.
 
     Parameters
@@ -190,7 +192,11 @@ class MotionDictionary(TokensMixin, FittingMixin, CandidatesMixin, ExecutionMixi
         return self.fit_dataset(dataset, mission_ids)
 
     def _bind_levels(self) -> None:
-        """Set the base GDBN's level attributes from the fitted dictionary."""
+        """Set the base GDBN's level attributes (on ``self`` only) from the fitted dictionary.
+
+        Run after fitting and by :meth:`from_state_dict`: ``table_`` and
+        ``vocabulary_`` are ``letters_``'s own objects (shared, not copied).
+        """
         lt = self.letters_
         eye = torch.eye(2, dtype=_F64)
         self.vocabulary_ = lt.vocabulary_
@@ -258,45 +264,6 @@ class MotionDictionary(TokensMixin, FittingMixin, CandidatesMixin, ExecutionMixi
         """
         check_is_fitted(self, _FITTED)
         return self.letters_.filter(observations, *args, **kwargs)
-
-    # ------------------------------------------------------------ state
-
-    def state_dict(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-        """All fitted arrays and a JSON-serialisable config (kind ``"motion-dictionary"``).
-
-        Returns
-        -------
-        arrays : dict of str to Tensor
-            Contiguous tensors (names without prefix).
-        config : dict
-            Constructor parameters, scalars and the letter vocabulary's
-            settings.
-        """
-        check_is_fitted(self, _FITTED)
-        return motion_state(self)
-
-    @classmethod
-    def from_state_dict(
-        cls, arrays: dict[str, torch.Tensor], config: dict[str, Any]
-    ) -> MotionDictionary:
-        """Rebuild a fitted dictionary from :meth:`state_dict` output.
-
-        Parameters
-        ----------
-        arrays : dict of str to Tensor
-        config : dict
-
-        Returns
-        -------
-        MotionDictionary
-            Reproduces the original's outputs exactly.
-        """
-        fitted = restore_fitted(arrays, config)
-        self = cls(**config["params"])
-        for name, value in fitted.items():
-            setattr(self, name, value)
-        self._bind_levels()
-        return self
 
     # ------------------------------------------------------------ levels
 

@@ -1,31 +1,43 @@
 """State dicts of Dictionary 2: the fitted arrays and config a bundle stores.
 
-This module owns the motion dictionary's ``state_dict`` convention (kind
-``"motion-dictionary"``, schema :data:`STATE_SCHEMA`; arrays without prefix,
-the letter GDBN's under ``letters.``) and its inverse, which rebuilds the
-fitted attributes exactly (see ``docs/design.md``, "State dicts"). The one
-place that restores a :class:`~gdbn.gng.GrowingNeuralGas` through its
-private attributes is :func:`_restore_growing_neural_gas`, until the GNG has
-a public ``from_state_dict``.
+This module owns the motion dictionary's ``state_dict`` / ``from_state_dict``
+(:class:`StateMixin`, mixed into :class:`~gdbn.models.motion.MotionDictionary`)
+on the toolkit's one convention (:mod:`gdbn.state`; ``docs/design.md``,
+"State dicts"): kind ``"MotionDictionary"``, schema :data:`STATE_SCHEMA`, the
+dictionary's own arrays without prefix, and the velocity-letter GDBN
+``letters_`` (with its growing neural gas and transition table) saved and
+rebuilt through :class:`~gdbn.models.motion.MotionLetters`'s own state dict,
+under the prefix ``letters.`` and the part ``"letters"``. The base level
+attributes (``table_``, ``vocabulary_``, ``drift_``, ...) are not stored:
+:meth:`~gdbn.models.motion.MotionDictionary._bind_levels` derives them from
+``letters_`` and the dictionary's arrays, as after fitting.
 """
 
 from __future__ import annotations
 
-import json
 from typing import Any
 
-import numpy as np
 import torch
 
-from gdbn.gng import GrowingNeuralGas
+from gdbn._checks import check_is_fitted
 from gdbn.models.motion.geometry import _F64
 from gdbn.models.motion.letters import MotionLetters
-from gdbn.transitions import TransitionTable
+from gdbn.state import (
+    SCHEMA,
+    check_arrays,
+    check_config,
+    check_shapes,
+    from_json,
+    make_config,
+    prefixed,
+    to_tensor,
+    unprefixed,
+)
 
-__all__ = ["STATE_KIND", "STATE_SCHEMA", "check_state_config", "motion_state", "restore_fitted"]
+__all__ = ["STATE_SCHEMA", "StateMixin"]
 
-STATE_SCHEMA = 1
-STATE_KIND = "motion-dictionary"
+STATE_SCHEMA = SCHEMA
+"""Schema of the dictionary's config (the convention's, :data:`gdbn.state.SCHEMA`)."""
 
 # Fitted attribute -> (array name, dtype) of the dictionary's own arrays.
 _ARRAYS = {
@@ -46,185 +58,126 @@ _ARRAYS = {
     "letter_velocities_": ("letter_velocities", _F64),
     "process_cov_": ("process_cov", _F64),
 }
-_PARAMS = {
-    "max_letters": int,
-    "offset_bin": float,
-    "words_per_bin": int,
-    "window": float,
-    "grid_step": float,
-    "scales": lambda scales: [float(s) for s in scales],
-    "alpha": float,
-    "max_training_letters": int,
-    "reg_covar": float,
-    "random_state": int,
-}
+# Fitted scalars stored in config["fitted"] (names without the trailing "_").
+_SCALARS = ("nominal_letter_", "speed_mps_", "step_m_", "step_duration_s_", "n_legs_")
+_FITTED = ("tokens_", "token_probs_", "word_heights_", "word_probs_", "letters_")
 
 
-def motion_state(md: Any) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-    """All fitted arrays of a fitted dictionary and a JSON-serialisable config.
-
-    Parameters
-    ----------
-    md : MotionDictionary
-        Fitted.
-
-    Returns
-    -------
-    arrays : dict of str to Tensor
-        Contiguous tensors (names without prefix).
-    config : dict
-        Kind, schema, constructor parameters, scalars and the letter
-        vocabulary's settings.
-    """
-    arrays = {name: getattr(md, attr) for attr, (name, _) in _ARRAYS.items()}
-    arrays.update(_letters_arrays(md.letters_))
-    arrays = {k: v.detach().clone().contiguous() for k, v in arrays.items()}
-    lt = md.letters_
-    config = {
-        "schema": STATE_SCHEMA,
-        "kind": STATE_KIND,
-        "params": {k: kind(getattr(md, k)) for k, kind in _PARAMS.items()},
-        "nominal_letter": int(md.nominal_letter_),
-        "speed_mps": md.speed_mps_,
-        "step_m": md.step_m_,
-        "step_duration_s": md.step_duration_s_,
-        "n_legs": dict(md.n_legs_),
-        "letters": {
-            "max_letters": int(lt.max_letters),
-            "reg_covar": float(lt.reg_covar),
-            "concentration": float(lt.concentration),
-            "random_state": int(lt.random_state),
-            "n_samples_seen": int(lt.vocabulary_.n_samples_seen_),
-        },
-    }
-    json.dumps(config)  # fail here, not in the bundle writer
-    return arrays, config
-
-
-def _letters_arrays(lt: MotionLetters) -> dict[str, torch.Tensor]:
-    vocab = lt.vocabulary_
+def _shapes(sizes: dict[str, int]) -> dict[str, tuple[int, ...]]:
+    """Return the shape of every own array, from the sizes in ``config["fitted"]``."""
+    n, w, g = sizes["n_tokens"], sizes["n_words"], sizes["n_grid"]
     return {
-        "letters.nodes": torch.as_tensor(vocab.nodes_),
-        "letters.edges": torch.as_tensor(vocab.edges_),
-        "letters.feature_weights": torch.as_tensor(vocab.feature_weights_),
-        "letters.means": torch.as_tensor(vocab.means_),
-        "letters.covariances": torch.as_tensor(vocab.covariances_),
-        "letters.counts": torch.as_tensor(vocab.counts_),
-        "letters.letter_means": lt.letter_means_,
-        "letters.letter_covs": lt.letter_covs_,
-        "letters.letter_counts": lt.letter_counts_,
-        "letters.drift": lt.drift_,
-        "letters.process_cov": lt.process_cov_,
-        "letters.observation_cov": lt.observation_cov_,
-        "letters.initial_cov": lt.initial_cov_,
-        "letters.table_counts": lt.table_.counts_,
-        "letters.table_initial_counts": lt.table_.initial_counts_,
-        "letters.table_probs": lt.table_.probs_,
-        "letters.table_initial_probs": lt.table_.initial_probs_,
-        "letters.table_jump_probs": lt.table_.jump_probs_,
+        "tokens": (n, 2),
+        "token_counts": (n,),
+        "token_probs": (n,),
+        "grid": (g,),
+        "word_token": (w,),
+        "token_word_offsets": (n + 1,),
+        "word_offset": (w,),
+        "word_features": (w, 3),
+        "word_heights": (w, g),
+        "word_weights": (w,),
+        "word_probs": (n, sizes["max_words"]),
+        "word_letters": (w, sizes["max_word_letters"]),
+        "word_lengths": (w,),
+        "word_start": (w, 2),
+        "letter_velocities": (sizes["n_letters"], 3),
+        "process_cov": (2, 2),
     }
 
 
-def check_state_config(config: Any) -> None:
-    """Raise unless ``config`` is a motion-dictionary state of the current schema.
+def _sizes(md: Any) -> dict[str, int]:
+    """Return the sizes :func:`_shapes` checks a stored dictionary against."""
+    return {
+        "n_tokens": int(md.tokens_.shape[0]),
+        "n_words": int(md.word_token_.shape[0]),
+        "n_grid": int(md.grid_.shape[0]),
+        "max_words": int(md.word_probs_.shape[1]),
+        "max_word_letters": int(md.word_letters_.shape[1]),
+        "n_letters": int(md.letter_velocities_.shape[0]),
+    }
 
-    Parameters
-    ----------
-    config : dict
+
+class StateMixin:
+    """``state_dict`` / ``from_state_dict`` of :class:`~gdbn.models.motion.MotionDictionary`.
+
+    Put it before :class:`~gdbn.base.GDBN` among the bases: it replaces the
+    base's :class:`~gdbn.state.StateDictMixin`, whose parts (``table``,
+    ``vocabulary``) the dictionary holds inside ``letters_`` instead.
     """
-    if not isinstance(config, dict) or config.get("kind") != STATE_KIND:
-        raise ValueError(
-            f"config must be a motion-dictionary state (kind 'motion-dictionary'); got "
-            f"{config.get('kind') if isinstance(config, dict) else type(config).__name__!r}"
+
+    def state_dict(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+        """All fitted arrays and a strict-JSON config (kind ``"MotionDictionary"``).
+
+        Returns
+        -------
+        arrays : dict of str to Tensor
+            The dictionary's own arrays (``tokens`` (n_tokens, 2), ...,
+            ``word_heights`` (W, G), ``letter_velocities`` (K, 3),
+            ``process_cov`` (2, 2)) and the letter GDBN's under ``letters.``
+            (its levels, ``letters.table.*`` and ``letters.vocabulary.*``).
+        config : dict
+            ``kind``, ``schema``, ``params`` (constructor parameters),
+            ``fitted`` (scalars and array sizes) and ``parts["letters"]``
+            (:meth:`MotionLetters.state_dict`'s config).
+        """
+        check_is_fitted(self, _FITTED)
+        arrays = {name: to_tensor(getattr(self, attr)) for attr, (name, _) in _ARRAYS.items()}
+        letter_arrays, letter_config = self.letters_.state_dict()
+        arrays.update(prefixed(letter_arrays, "letters"))
+        fitted = {name.removesuffix("_"): getattr(self, name) for name in _SCALARS}
+        fitted.update(_sizes(self))
+        return arrays, make_config(self, fitted, {"letters": letter_config})
+
+    @classmethod
+    def from_state_dict(cls, arrays: dict[str, Any], config: dict[str, Any]) -> Any:
+        """Rebuild a fitted dictionary from :meth:`state_dict` output.
+
+        Parameters
+        ----------
+        arrays : dict of str to Tensor
+        config : dict
+
+        Returns
+        -------
+        MotionDictionary
+            The same arrays bit for bit, so candidate paths, execution,
+            generation and the letters' filter reproduce the original's.
+
+        Raises
+        ------
+        ValueError
+            If the kind or schema differ (e.g. a ``"motion-dictionary"``
+            config of an older bundle), or a fitted scalar, an array or the
+            ``letters`` part is missing or misshapen.
+        """
+        self = cls(**check_config(config, cls.__name__))
+        fitted, parts = config["fitted"], config.get("parts")
+        sizes = ("n_tokens", "n_words", "n_grid", "max_words", "max_word_letters", "n_letters")
+        need = [n.removesuffix("_") for n in _SCALARS] + list(sizes)
+        missing = [n for n in need if n not in fitted]
+        if missing or not isinstance(parts, dict) or not isinstance(parts.get("letters"), dict):
+            raise ValueError(
+                f"config must hold fitted {need} and parts ['letters'] to rebuild a "
+                f"{cls.__name__}; missing fitted {missing}, parts "
+                f"{sorted(parts) if isinstance(parts, dict) else parts!r}"
+            )
+        shapes = _shapes({n: int(fitted[n]) for n in sizes})
+        tensors = check_arrays(arrays, shapes, cls.__name__)
+        check_shapes(tensors, shapes)
+        for attr, (name, dtype) in _ARRAYS.items():
+            setattr(self, attr, tensors[name].to(dtype).clone())
+        for attr in _SCALARS:
+            setattr(self, attr, from_json(fitted[attr.removesuffix("_")]))
+        self.letters_ = MotionLetters.from_state_dict(
+            unprefixed(arrays, "letters"), parts["letters"]
         )
-    if config.get("schema") != STATE_SCHEMA:
-        raise ValueError(f"config schema must be {STATE_SCHEMA}; got {config.get('schema')!r}")
-
-
-def restore_fitted(arrays: dict[str, Any], config: dict[str, Any]) -> dict[str, Any]:
-    """Rebuild the fitted attributes of a dictionary from :func:`motion_state` output.
-
-    Parameters
-    ----------
-    arrays : dict of str to Tensor
-    config : dict
-        Checked by :func:`check_state_config`.
-
-    Returns
-    -------
-    dict of str to object
-        Attribute name (``tokens_``, ..., ``letters_``) to value.
-    """
-    check_state_config(config)
-    a = {k: torch.as_tensor(v) for k, v in arrays.items()}
-    fitted: dict[str, Any] = {attr: a[name].to(dtype) for attr, (name, dtype) in _ARRAYS.items()}
-    fitted.update(
-        nominal_letter_=int(config["nominal_letter"]),
-        speed_mps_=float(config["speed_mps"]),
-        step_m_=float(config["step_m"]),
-        step_duration_s_=float(config["step_duration_s"]),
-        n_legs_=dict(config["n_legs"]),
-        letters_=_restore_letters(a, config["letters"]),
-    )
-    return fitted
-
-
-def _restore_letters(a: dict[str, torch.Tensor], lc: dict[str, Any]) -> MotionLetters:
-    """Rebuild the fitted velocity-letter GDBN (its vocabulary, table and levels)."""
-    lt = MotionLetters(
-        max_letters=lc["max_letters"],
-        reg_covar=lc["reg_covar"],
-        concentration=lc["concentration"],
-        random_state=lc["random_state"],
-    )
-    vocab = _restore_growing_neural_gas(lt.vocabulary(), a, int(lc["n_samples_seen"]))
-    table = TransitionTable.from_probs(
-        a["letters.table_probs"].to(_F64),
-        a["letters.table_initial_probs"].to(_F64),
-        concentration=lc["concentration"],
-    )
-    table.counts_ = a["letters.table_counts"].to(_F64)
-    table.initial_counts_ = a["letters.table_initial_counts"].to(_F64)
-    table.probs_ = a["letters.table_probs"].to(_F64)
-    table.initial_probs_ = a["letters.table_initial_probs"].to(_F64)
-    table.jump_probs_ = a["letters.table_jump_probs"].to(_F64)
-    lt.vocabulary_ = vocab
-    lt.n_letters_ = vocab.n_letters_
-    lt.n_features_ = vocab.nodes_.shape[1]
-    lt.letter_means_ = a["letters.letter_means"].to(_F64)
-    lt.letter_covs_ = a["letters.letter_covs"].to(_F64)
-    lt.letter_counts_ = a["letters.letter_counts"].to(_F64)
-    lt.table_ = table
-    eye = torch.eye(lt.n_features_, dtype=_F64)
-    lt.transition_matrix_ = eye
-    lt.observation_matrix_ = eye.clone()
-    lt.drift_ = a["letters.drift"].to(_F64)
-    lt.process_cov_ = a["letters.process_cov"].to(_F64)
-    lt.observation_cov_ = a["letters.observation_cov"].to(_F64)
-    lt.initial_cov_ = a["letters.initial_cov"].to(_F64)
-    return lt
-
-
-def _restore_growing_neural_gas(
-    vocab: GrowingNeuralGas, a: dict[str, torch.Tensor], n_samples_seen: int
-) -> GrowingNeuralGas:
-    """Set a fitted GNG's state from the ``letters.*`` arrays.
-
-    The one place that writes a :class:`~gdbn.gng.GrowingNeuralGas`'s private
-    ``_scale`` / ``_W``: replace by ``GrowingNeuralGas.from_state_dict`` once
-    the GNG has one (the arrays map one to one onto its fitted attributes).
-    """
-    nodes = a["letters.nodes"].to(_F64).numpy().copy()
-    fw = a["letters.feature_weights"].to(_F64).numpy().copy()
-    vocab.n_features_in_ = nodes.shape[1]
-    vocab.feature_weights_ = fw
-    vocab._scale = np.sqrt(fw)
-    vocab._W = nodes * vocab._scale
-    vocab.nodes_ = nodes
-    vocab.edges_ = a["letters.edges"].long().numpy().copy()
-    vocab.n_letters_ = nodes.shape[0]
-    vocab.means_ = a["letters.means"].to(_F64).numpy().copy()
-    vocab.covariances_ = a["letters.covariances"].to(_F64).numpy().copy()
-    vocab.counts_ = a["letters.counts"].long().numpy().copy()
-    vocab.n_samples_seen_ = n_samples_seen
-    return vocab
+        if self.letters_.n_letters_ != shapes["letter_velocities"][0]:
+            raise ValueError(
+                f"parts['letters'] must hold fitted['n_letters'] = "
+                f"{shapes['letter_velocities'][0]} letters to rebuild a {cls.__name__}; got "
+                f"{self.letters_.n_letters_}"
+            )
+        self._bind_levels()
+        self._state_restored()
+        return self
