@@ -349,6 +349,29 @@ def test_state_dict_refuses_old_and_broken_states_clearly(fitted):
         MotionDictionary().state_dict()
 
 
+def test_world_bundle_of_the_old_motion_format_is_refused_clearly(motion_datasets, tmp_path):
+    from gdbn.bundle import BundleError
+    from gdbn.models.world import WorldModel
+
+    path = WorldModel.fit(motion_datasets[0].path, random_state=0).save(tmp_path / "m")
+    manifest = json.loads((path / "manifest.json").read_text())
+    motion = manifest["meta"]["dictionaries"]["motion"]
+    # The layout before the convention: kind "motion-dictionary", no parts.
+    manifest["meta"]["dictionaries"]["motion"] = {
+        "schema": 1,
+        "kind": "motion-dictionary",
+        "params": motion["params"],
+        "letters": {"max_letters": 16},
+    }
+    (path / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(
+        BundleError,
+        match=r"the motion dictionary cannot be rebuilt: config\['kind'\] must be "
+        r"'MotionDictionary' to rebuild a MotionDictionary; got 'motion-dictionary'",
+    ):
+        WorldModel.load(path)
+
+
 # ------------------------------------------------------------------ transfer
 
 
