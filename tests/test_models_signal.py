@@ -1,6 +1,7 @@
 """Dictionary 3 (gdbn.models.signal): vocabulary, tables, Pyro model, detector."""
 
 import inspect
+import json
 import math
 
 import numpy as np
@@ -23,6 +24,7 @@ from gdbn.models.signal import (
     signal_features,
     transition_kinds,
 )
+from gdbn.state import SCHEMA
 from gdbn.testing import check_gdbn, transition_goodness_of_fit
 
 ALPHA = 1e-3  # level of every goodness-of-fit test: a correct model fails 1 in 1000 seeds
@@ -285,8 +287,8 @@ def test_fit_is_deterministic(train_dataset, fitted):
 
 def test_state_dict_round_trip_through_a_bundle(fitted, heldout_dataset, tmp_path):
     arrays, config = fitted.state_dict()
-    write_bundle(tmp_path / "b", "signal_dictionary", arrays, config)
-    arrays2, manifest = read_bundle(tmp_path / "b", "signal_dictionary")
+    write_bundle(tmp_path / "b", "SignalDictionary", arrays, config)
+    arrays2, manifest = read_bundle(tmp_path / "b", "SignalDictionary")
     copy = SignalDictionary.from_state_dict(arrays2, manifest["meta"])
     assert copy.threshold_ == fitted.threshold_
     g, h = fitted.gdbn_, copy.gdbn_
@@ -506,12 +508,103 @@ def test_auc_is_sklearns_roc_auc_with_missing_scores_lowest():
     assert math.isnan(auc(np.arange(5.0), np.ones(5, dtype=bool)))
 
 
-def test_state_dict_format_is_the_bundle_format(fitted):
-    # Bundles saved before the package split must keep loading through
-    # WorldModel.load: the array names and config keys are pinned.
+def test_state_dict_follows_the_one_convention(fitted):
+    # The names of gdbn.state's convention (issue 11, item 2; this replaces the
+    # pin of the former "signal_dictionary" format): the dictionary's config
+    # holds its kind, schema, params, fitted scalars and the letter level's
+    # config as part "gdbn"; that GDBN's own parts are its transition table
+    # and the four kinds' growing neural gases, each under its prefix.
     arrays, config = fitted.state_dict()
-    assert sorted(arrays) == sorted(
+    assert sorted(config) == ["fitted", "kind", "params", "parts", "schema"]
+    assert config["kind"] == "SignalDictionary" and config["schema"] == SCHEMA
+    assert sorted(config["fitted"]) == sorted(
         [
+            "sinr_noise_db",
+            "step_m",
+            "threshold",
+            "calibration",
+            "train_missions",
+            "calibration_missions",
+        ]
+    )
+    init = inspect.signature(SignalDictionary.__init__).parameters
+    assert sorted(config["params"]) == sorted(k for k in init if k != "self")
+    assert sorted(config["parts"]) == ["gdbn"]
+    inner = config["parts"]["gdbn"]
+    assert inner["kind"] == "SignalGDBN" and inner["schema"] == SCHEMA
+    assert sorted(inner["parts"]) == ["table", "vocabularies", "vocabulary"]
+    assert inner["parts"]["vocabulary"] is None
+    assert inner["parts"]["table"]["kind"] == "TransitionTable"
+    assert [c["kind"] for c in inner["parts"]["vocabularies"]] == ["GrowingNeuralGas"] * 4
+    assert all(k.startswith("gdbn.") for k in arrays)
+    own = sorted(k[len("gdbn.") :] for k in arrays if k.count(".") == 1)
+    assert own == sorted(
+        [
+            "letter_means",
+            "letter_covs",
+            "letter_counts",
+            "letter_kinds",
+            "transition_counts",
+            "initial_counts",
+            "jammer_counts",
+            "jammer_initial_counts",
+            "drift",
+            "transition_matrix",
+            "process_cov",
+            "observation_matrix",
+            "observation_cov",
+            "initial_cov",
+        ]
+    )
+    assert "gdbn.table.probs" in arrays
+    assert all(f"gdbn.vocabularies.{k}.nodes" in arrays for k in range(4))
+
+
+def test_state_dict_round_trip_reproduces_outputs(fitted, heldout_dataset):
+    arrays, config = fitted.state_dict()
+    text = json.dumps(config, allow_nan=False)  # strict JSON: no NaN, no infinity
+    copy = SignalDictionary.from_state_dict(arrays, json.loads(text))
+    assert copy.get_params() == fitted.get_params()
+    again, config2 = copy.state_dict()
+    assert config2 == json.loads(text)
+    assert again.keys() == arrays.keys()
+    for k in arrays:
+        assert again[k].dtype == arrays[k].dtype and torch.equal(again[k], arrays[k]), k
+    g, h = fitted.gdbn_, copy.gdbn_
+    for name in (
+        "letter_tables_",
+        "letter_initial_",
+        "jammer_transition_",
+        "jammer_initial_",
+        "letter_jammed_",
+        "initial_cov_",
+    ):
+        assert torch.equal(getattr(g, name), getattr(h, name)), name
+    assert torch.equal(g.table_.jump_probs_, h.table_.jump_probs_)
+    sinr = _jammed_stream(heldout_dataset)[:, 0]
+    feats = signal_features(sinr)
+    for a, b in zip(g.vocabularies_, h.vocabularies_, strict=True):
+        np.testing.assert_array_equal(a.predict(feats), b.predict(feats))
+    for x, y in zip(fitted.score(sinr), copy.score(sinr), strict=True):
+        np.testing.assert_array_equal(x, y)
+    a = fitted.detector(seed=1).step_block(sinr[:80])
+    b = copy.detector(seed=1).step_block(sinr[:80])
+    np.testing.assert_array_equal(np.asarray(a.abnormality), np.asarray(b.abnormality))
+    ga, gb = fitted.generate(15, seed=2, n_samples=3), copy.generate(15, seed=2, n_samples=3)
+    assert ga.keys() == gb.keys() and all(torch.equal(ga[k], gb[k]) for k in ga)
+    assert torch.equal(
+        fitted.abnormality(sinr[:60], n_particles=64, seed=3),
+        copy.abnormality(sinr[:60], n_particles=64, seed=3),
+    )
+
+
+def test_from_state_dict_refuses_the_former_format_and_names_what_is_missing(fitted):
+    arrays, config = fitted.state_dict()
+    g = fitted.gdbn_
+    # The layout saved before the one convention: flat arrays, no schema.
+    old_arrays = {
+        name: getattr(g, f"{name}_")
+        for name in (
             "letter_means",
             "letter_covs",
             "letter_counts",
@@ -523,20 +616,32 @@ def test_state_dict_format_is_the_bundle_format(fitted):
             "drift",
             "process_cov",
             "observation_cov",
-            "threshold",
-        ]
-    )
-    assert config["kind"] == "signal_dictionary"
-    assert sorted(config) == sorted(
-        [
-            "kind",
-            "params",
-            "sinr_noise_db_",
-            "step_m_",
-            "calibration_",
-            "train_missions_",
-            "calibration_missions_",
-        ]
-    )
-    init = inspect.signature(SignalDictionary.__init__).parameters
-    assert sorted(config["params"]) == sorted(k for k in init if k != "self")
+        )
+    }
+    old_arrays["threshold"] = torch.tensor([fitted.threshold_], dtype=torch.float64)
+    old_config = {"kind": "signal_dictionary", "params": config["params"]}
+    with pytest.raises(
+        ValueError,
+        match=r"config\['kind'\] must be 'SignalDictionary' to rebuild a SignalDictionary; "
+        r"got 'signal_dictionary'",
+    ):
+        SignalDictionary.from_state_dict(old_arrays, old_config)
+    with pytest.raises(ValueError, match=r"config\['schema'\] must be 1.*got 99"):
+        SignalDictionary.from_state_dict(arrays, {**config, "schema": 99})
+    fitted_part = {k: v for k, v in config["fitted"].items() if k != "threshold"}
+    with pytest.raises(ValueError, match=r"missing fitted \['threshold'\]"):
+        SignalDictionary.from_state_dict(arrays, {**config, "fitted": fitted_part})
+    with pytest.raises(ValueError, match=r"to rebuild a SignalGDBN; missing \['jammer_counts'\]"):
+        SignalDictionary.from_state_dict(
+            {k: v for k, v in arrays.items() if k != "gdbn.jammer_counts"}, config
+        )
+    with pytest.raises(ValueError, match=r"GrowingNeuralGas; missing \['nodes'\]"):
+        SignalDictionary.from_state_dict(
+            {k: v for k, v in arrays.items() if k != "gdbn.vocabularies.2.nodes"}, config
+        )
+    inner = config["parts"]["gdbn"]
+    no_vocab = {**inner, "parts": {k: v for k, v in inner["parts"].items() if k != "vocabularies"}}
+    with pytest.raises(ValueError, match=r"config\['parts'\]\['vocabularies'\] must list the 4"):
+        SignalDictionary.from_state_dict(arrays, {**config, "parts": {"gdbn": no_vocab}})
+    with pytest.raises(NotFittedError):
+        SignalDictionary().state_dict()

@@ -32,7 +32,8 @@ from gdbn.models.signal.features import signal_features
 from gdbn.models.signal.filtering import DetectionBlock, initial_state, run_filter
 from gdbn.models.signal.letters import SignalGDBN
 from gdbn.models.signal.model import SignalJammerGDBN
-from gdbn.models.signal.state import DICT_PARAMS, GDBN_PARAMS, KIND, restore_gdbn, state_arrays
+from gdbn.models.signal.state import FITTED_SCALARS, GDBN_PARAMS, fitted_scalars
+from gdbn.state import check_config, make_config, prefixed, unprefixed
 
 __all__ = ["SignalDictionary"]
 
@@ -223,8 +224,6 @@ class SignalDictionary(SignalJammerGDBN):
         """
         self._validate_params()
         t0 = time.perf_counter()
-        self._validate_params()
-        t0 = time.perf_counter()
         steps = dataset.steps(columns=_COLUMNS)
         col = {name: steps.column(name).to_numpy() for name in _COLUMNS}
         train_ids, cal_ids = self._split_missions(col["mission_id"].astype(np.int64), mission_ids)
@@ -312,35 +311,25 @@ class SignalDictionary(SignalJammerGDBN):
 
     # --------------------------------------------------------------- state
 
-    # --------------------------------------------------------------- state
-
     def state_dict(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-        """All fitted arrays and the JSON configuration.
+        """All fitted state as tensors and a strict-JSON config (``gdbn.state``).
 
         Returns
         -------
         arrays : dict of str to Tensor
-            ``letter_means`` (K, 2), ``letter_covs`` (K, 2, 2), ``letter_counts``
-            (K,), ``letter_kinds`` (K,), ``transition_counts`` (2, K, K),
-            ``initial_counts`` (2, K), ``jammer_counts`` (2, 2),
-            ``jammer_initial_counts`` (2,), ``drift`` (K, 2), ``process_cov``,
-            ``observation_cov`` (2, 2) and ``threshold`` (1,). The tables are
-            rebuilt from the counts.
+            The letter level's arrays under ``"gdbn."``
+            (:meth:`SignalGDBN.state_dict`: its counts, dynamics, transition
+            table ``gdbn.table.*`` and vocabularies ``gdbn.vocabularies.<k>.*``).
         config : dict
-            Constructor parameters and fitted scalars (``sinr_noise_db_``,
-            ``step_m_``, the calibration record, the split).
+            Kind ``"SignalDictionary"``, schema, params, fitted scalars
+            (``sinr_noise_db``, ``step_m``, ``threshold``, ``calibration``,
+            ``train_missions``, ``calibration_missions``) and part ``"gdbn"``.
         """
-        check_is_fitted(self, ["gdbn_", "threshold_"])
-        config = {
-            "kind": KIND,
-            "params": {k: getattr(self, k) for k in DICT_PARAMS},
-            "sinr_noise_db_": self.sinr_noise_db_,
-            "step_m_": self.step_m_,
-            "calibration_": self.calibration_,
-            "train_missions_": list(self.train_missions_),
-            "calibration_missions_": list(self.calibration_missions_),
-        }
-        return state_arrays(self.gdbn_, self.threshold_), config
+        check_is_fitted(self, ["gdbn_", *FITTED_SCALARS])
+        gdbn_arrays, gdbn_config = self.gdbn_.state_dict()
+        fitted = {name.removesuffix("_"): getattr(self, name) for name in FITTED_SCALARS}
+        config = make_config(self, fitted, {"gdbn": gdbn_config})
+        return prefixed(gdbn_arrays, "gdbn"), config
 
     @classmethod
     def from_state_dict(cls, arrays: dict[str, Any], config: dict[str, Any]) -> SignalDictionary:
@@ -354,16 +343,20 @@ class SignalDictionary(SignalJammerGDBN):
         Returns
         -------
         SignalDictionary
+            Its detector, scores and generated sequences equal the original's.
+
+        Raises
+        ------
+        ValueError
+            If ``config["kind"]`` is not ``"SignalDictionary"`` (e.g. a bundle
+            of the former ``"signal_dictionary"`` format), the schema differs,
+            or an array, fitted scalar or part is missing.
         """
-        gdbn_model = restore_gdbn(arrays, config, float(config.get("sinr_noise_db_", "nan")))
-        self = cls(**config["params"])
-        self.sinr_noise_db_ = float(config["sinr_noise_db_"])
-        self.step_m_ = float(config["step_m_"])
-        self.gdbn_ = gdbn_model
-        self.threshold_ = float(torch.as_tensor(arrays["threshold"]).reshape(-1)[0])
-        self.calibration_ = config["calibration_"]
-        self.train_missions_ = list(config["train_missions_"])
-        self.calibration_missions_ = list(config["calibration_missions_"])
+        self = cls(**check_config(config, cls.__name__))
+        scalars = fitted_scalars(config, cls.__name__)
+        self.gdbn_ = SignalGDBN.from_state_dict(unprefixed(arrays, "gdbn"), config["parts"]["gdbn"])
+        for name, value in scalars.items():
+            setattr(self, name, value)
         return self
 
     # -------------------------------------------------------------- queries

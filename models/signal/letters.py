@@ -40,13 +40,13 @@ from gdbn.models.signal.features import (
 )
 from gdbn.models.signal.filtering import Core, core_arrays, log_diagnostic
 from gdbn.models.signal.tables import (
-    STATE_ARRAYS,
     check_training_arrays,
     count_tables,
     nearest_node,
     signal_tables,
-    table_with_counts,
 )
+from gdbn.state import prefixed, unprefixed
+from gdbn.transitions import TransitionTable
 
 __all__ = ["SignalGDBN"]
 
@@ -109,8 +109,9 @@ class SignalGDBN(GDBN):
         ``P(J_0)``.
     transition_counts_ : Tensor of shape (2, K, K)
         Observed ``(S_{t-1}, S_t)`` counts split by ``J_t``.
-    vocabularies_ : list of GrowingNeuralGas or None
-        The four learners (None after :meth:`SignalDictionary.from_state_dict`).
+    vocabularies_ : list of GrowingNeuralGas
+        The four learners (nominal, entry, jammed, exit), saved and restored
+        through their own state dicts (parts ``"vocabularies"``).
     table_ : TransitionTable
         The letter-level table ``P(J_t | J_{t-1}) P_{J_t}(S_t | S_{t-1})``.
     (and every attribute of :class:`~gdbn.base.GDBN`)
@@ -333,36 +334,47 @@ class SignalGDBN(GDBN):
         jammer_counts: Any,
         jammer_initial_counts: Any,
     ) -> None:
-        # Tables from counts plus their structural support: the single place
-        # where fitted tables are made, so fit and from_fitted agree bit for bit.
+        # The counts are what is fitted; the smoothed tables follow from them
+        # (_build_tables, shared with from_state_dict).
         f64 = torch.float64
         kinds = torch.as_tensor(np.asarray(letter_kinds), dtype=torch.int64)
-        tc = torch.as_tensor(np.asarray(transition_counts), dtype=f64)
-        ic = torch.as_tensor(np.asarray(initial_counts), dtype=f64)
-        jc = torch.as_tensor(np.asarray(jammer_counts), dtype=f64)
-        j0c = torch.as_tensor(np.asarray(jammer_initial_counts), dtype=f64)
-        tables = signal_tables(
-            kinds, tc, ic, jc, j0c, self.concentration, self.jammer_concentration
-        )
         self.n_letters_ = kinds.shape[0]
         self.n_features_ = 2
         self.letter_means_ = torch.as_tensor(np.asarray(letter_means), dtype=f64)
         self.letter_covs_ = torch.as_tensor(np.asarray(letter_covs), dtype=f64)
         self.letter_counts_ = torch.as_tensor(np.asarray(letter_counts), dtype=f64)
         self.letter_kinds_ = kinds
-        self.letter_jammed_ = torch.as_tensor(KIND_J)[kinds].bool()
+        self.transition_counts_ = torch.as_tensor(np.asarray(transition_counts), dtype=f64)
+        self.initial_counts_ = torch.as_tensor(np.asarray(initial_counts), dtype=f64)
+        self.jammer_counts_ = torch.as_tensor(np.asarray(jammer_counts), dtype=f64)
+        self.jammer_initial_counts_ = torch.as_tensor(np.asarray(jammer_initial_counts), dtype=f64)
+        tables = self._build_tables()
+        self.table_ = TransitionTable.from_probs(
+            tables["composite"],
+            tables["composite_initial"],
+            counts=self.transition_counts_.sum(0),
+            initial_counts=self.initial_counts_.sum(0),
+        )
+
+    def _build_tables(self) -> dict[str, torch.Tensor]:
+        # Tables from the counts plus their structural support: the single
+        # place where they are made, so fit and from_state_dict agree bit for bit.
+        tables = signal_tables(
+            self.letter_kinds_,
+            self.transition_counts_,
+            self.initial_counts_,
+            self.jammer_counts_,
+            self.jammer_initial_counts_,
+            self.concentration,
+            self.jammer_concentration,
+        )
+        self.letter_jammed_ = torch.as_tensor(KIND_J)[self.letter_kinds_].bool()
         self.letter_tables_ = tables["letter"]
         self.letter_initial_ = tables["letter_initial"]
         self.jammer_transition_ = tables["jammer"]
         self.jammer_initial_ = tables["jammer_initial"]
-        self.transition_counts_ = tc
-        self.initial_counts_ = ic
-        self.jammer_counts_ = jc
-        self.jammer_initial_counts_ = j0c
-        self.table_ = table_with_counts(
-            tables["composite"], tables["composite_initial"], tc.sum(0), ic.sum(0)
-        )
         self._cores: dict[float, Core] = {}
+        return tables
 
     def _core(self, diagnostic_power: float) -> Core:
         # The detector's precomputed arrays, built once per fitted model.
@@ -441,68 +453,80 @@ class SignalGDBN(GDBN):
         log_lam = log_diagnostic(self._core(diagnostic_power), z.reshape(-1, 2).numpy())
         return torch.from_numpy(log_lam).exp().reshape(z.shape[:-1] + (self.n_letters_,))
 
+    # --------------------------------------------------------------- state
+
+    #: The base's fitted tensors plus the counts the tables are smoothed from
+    #: (the tables themselves are rebuilt by :meth:`_state_restored`).
+    state_arrays = (
+        *GDBN.state_arrays,
+        "letter_kinds_",
+        "transition_counts_",
+        "initial_counts_",
+        "jammer_counts_",
+        "jammer_initial_counts_",
+    )
+
+    def state_dict(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+        """All fitted attributes: tensors and a strict-JSON config (``gdbn.state``).
+
+        Returns
+        -------
+        arrays : dict of str to Tensor
+            The base's (``letter_means`` (K, 2), ``letter_covs`` (K, 2, 2),
+            ``drift`` (K, 2), the (2, 2) matrices, ``table.*``), the counts
+            ``letter_kinds`` (K,), ``transition_counts`` (2, K, K),
+            ``initial_counts`` (2, K), ``jammer_counts`` (2, 2),
+            ``jammer_initial_counts`` (2,), and each kind's growing neural gas
+            under ``vocabularies.<kind>.``.
+        config : dict
+            Kind ``"SignalGDBN"``, schema, params, fitted scalars and parts
+            ``"table"``, ``"vocabulary"`` (None) and ``"vocabularies"`` (the
+            four learners' configs, in kind order).
+        """
+        check_is_fitted(self, ("vocabularies_",))
+        arrays, config = super().state_dict()
+        configs = []
+        for kind, gng in enumerate(self.vocabularies_):
+            gng_arrays, gng_config = gng.state_dict()
+            arrays.update(prefixed(gng_arrays, f"vocabularies.{kind}"))
+            configs.append(gng_config)
+        config["parts"]["vocabularies"] = configs
+        return arrays, config
+
     @classmethod
-    def from_fitted(
-        cls, arrays: dict[str, Any], params: dict[str, Any] | None = None
-    ) -> SignalGDBN:
-        """Rebuild a fitted GDBN from its counts and dynamics (no vocabulary learners).
+    def from_state_dict(cls, arrays: dict[str, Any], config: dict[str, Any]) -> SignalGDBN:
+        """Rebuild a fitted signal GDBN from :meth:`state_dict` output.
 
         Parameters
         ----------
-        arrays : dict of str to array-like
-            ``letter_means`` (K, 2), ``letter_covs`` (K, 2, 2), ``letter_counts``
-            (K,), ``letter_kinds`` (K,), ``transition_counts`` (2, K, K),
-            ``initial_counts`` (2, K), ``jammer_counts`` (2, 2),
-            ``jammer_initial_counts`` (2,), ``drift`` (K, 2), ``process_cov``
-            and ``observation_cov`` (2, 2), as :meth:`fitted_arrays` gives.
-        params : dict, optional
-            Constructor parameters.
+        arrays : dict of str to Tensor
+        config : dict
 
         Returns
         -------
         SignalGDBN
-            Tables rebuilt from the counts exactly as :meth:`fit` builds them;
-            ``vocabularies_`` is None.
+            Same counts, tables, dynamics and vocabularies, bit for bit.
+
+        Raises
+        ------
+        ValueError
+            If the kind or schema differ, or an array or part is missing.
         """
-        missing = [k for k in STATE_ARRAYS if k not in arrays]
-        if missing:
-            raise ValueError(f"arrays must hold {list(STATE_ARRAYS)}; missing {missing}")
-        self = cls(**(params or {}))
-        t = {k: torch.as_tensor(arrays[k]) for k in STATE_ARRAYS}
-        f64 = torch.float64
-        self.vocabulary_ = None
-        self.vocabularies_ = None
-        self._set_fitted(
-            **{k: t[k].to(f64).numpy() for k in STATE_ARRAYS[:3]},
-            letter_kinds=t["letter_kinds"].to(torch.int64).numpy(),
-            **{k: t[k].to(f64).numpy() for k in STATE_ARRAYS[4:8]},
-        )
-        self._set_dynamics(t["drift"].to(f64).clone(), t["process_cov"].to(f64).clone())
-        self.observation_cov_ = t["observation_cov"].to(f64).clone()
-        if gdbn.is_validation_enabled():
-            self._validate_fitted()
+        self = super().from_state_dict(arrays, config)
+        configs = config["parts"].get("vocabularies")
+        if not isinstance(configs, list) or len(configs) != len(KIND_NAMES):
+            got = f"{len(configs)} configs" if isinstance(configs, list) else repr(configs)[:80]
+            raise ValueError(
+                f"config['parts']['vocabularies'] must list the {len(KIND_NAMES)} kinds' "
+                f"GrowingNeuralGas configs to rebuild a {cls.__name__}; got {got}"
+            )
+        self.vocabularies_ = [
+            GrowingNeuralGas.from_state_dict(unprefixed(arrays, f"vocabularies.{kind}"), c)
+            for kind, c in enumerate(configs)
+        ]
         return self
 
-    def fitted_arrays(self) -> dict[str, torch.Tensor]:
-        """Return copies of the arrays :meth:`from_fitted` rebuilds this GDBN from.
-
-        Returns
-        -------
-        dict of str to Tensor
-            See :meth:`from_fitted`.
-        """
-        check_is_fitted(self, FITTED)
-        values = (
-            self.letter_means_,
-            self.letter_covs_,
-            self.letter_counts_,
-            self.letter_kinds_,
-            self.transition_counts_,
-            self.initial_counts_,
-            self.jammer_counts_,
-            self.jammer_initial_counts_,
-            self.drift_,
-            self.process_cov_,
-            self.observation_cov_,
-        )
-        return {k: v.detach().clone() for k, v in zip(STATE_ARRAYS, values, strict=True)}
+    def _state_restored(self) -> None:
+        # The smoothed tables are derived from the restored counts.
+        self._build_tables()
+        super()._state_restored()

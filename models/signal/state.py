@@ -1,44 +1,26 @@
-"""What a signal dictionary saves, and how it is restored.
+"""What a signal dictionary saves beside its letter level.
 
-This module owns the state-dict convention of Dictionary 3 (see
-``docs/design.md``, "State dicts"): the arrays are the letter level's counts
-and dynamics (:meth:`SignalGDBN.fitted_arrays`) plus the calibrated
-threshold, the config is ``{"kind": "signal_dictionary", "params": ...}``
-with the fitted scalars, the calibration record and the mission split. The
-tables are rebuilt from the counts, so a bundle restores bit for bit.
+This module owns the names behind :class:`SignalDictionary`'s state dict
+(``docs/design.md``, "State dicts"): the constructor parameters it hands to
+its :class:`~gdbn.models.signal.letters.SignalGDBN` (:data:`GDBN_PARAMS`) and
+the fitted scalars its config holds (:data:`FITTED_SCALARS`, read back by
+:func:`fitted_scalars`). The state dict follows the one convention of
+:mod:`gdbn.state`: ``config = {"kind": "SignalDictionary", "schema", "params",
+"fitted", "parts": {"gdbn": <the SignalGDBN's config>}}`` and the letter
+level's arrays under ``"gdbn."``; every object (the GDBN, its transition
+table, its four growing neural gases) is rebuilt by its own
+``from_state_dict``.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-import torch
+from gdbn.state import from_json
 
-from gdbn.models.signal.letters import STATE_ARRAYS, SignalGDBN
+__all__ = ["FITTED_SCALARS", "GDBN_PARAMS", "fitted_scalars"]
 
-__all__ = ["DICT_PARAMS", "GDBN_PARAMS", "KIND", "restore_gdbn", "state_arrays"]
-
-KIND = "signal_dictionary"
-
-#: Constructor parameters of SignalDictionary, saved in the config.
-DICT_PARAMS = (
-    "max_nominal_letters",
-    "max_jammed_letters",
-    "max_transition_letters",
-    "vocabulary_params",
-    "concentration",
-    "jammer_concentration",
-    "max_vocabulary_samples",
-    "sinr_noise_db",
-    "false_alarm_per_km",
-    "persistence",
-    "calibration_fraction",
-    "max_calibration_missions",
-    "diagnostic_power",
-    "reg_covar",
-    "random_state",
-)
-#: Those of them that SignalGDBN takes.
+#: Constructor parameters of SignalDictionary that SignalGDBN takes.
 GDBN_PARAMS = (
     "max_nominal_letters",
     "max_jammed_letters",
@@ -51,55 +33,46 @@ GDBN_PARAMS = (
     "random_state",
 )
 
-
-def state_arrays(g: SignalGDBN, threshold: float) -> dict[str, torch.Tensor]:
-    """Return the arrays of a signal dictionary's state dict.
-
-    Parameters
-    ----------
-    g : SignalGDBN
-        The fitted letter level.
-    threshold : float
-        The calibrated threshold.
-
-    Returns
-    -------
-    dict of str to Tensor
-        :meth:`SignalGDBN.fitted_arrays` and ``threshold`` of shape (1,).
-    """
-    arrays = g.fitted_arrays()
-    arrays["threshold"] = torch.tensor([threshold], dtype=torch.float64)
-    return arrays
+#: Fitted attributes of SignalDictionary stored in ``config["fitted"]``
+#: (without the trailing underscore). The fit timings are not: they differ
+#: between identical fits.
+FITTED_SCALARS = (
+    "sinr_noise_db_",
+    "step_m_",
+    "threshold_",
+    "calibration_",
+    "train_missions_",
+    "calibration_missions_",
+)
 
 
-def restore_gdbn(
-    arrays: dict[str, Any], config: dict[str, Any], sinr_noise_db: float
-) -> SignalGDBN:
-    """Check a state dict and rebuild its letter level.
+def fitted_scalars(config: dict[str, Any], kind: str) -> dict[str, Any]:
+    """Return the fitted scalars of a checked config, keyed by attribute name.
 
     Parameters
     ----------
-    arrays : dict of str to Tensor
-        From :func:`state_arrays`.
     config : dict
-        The config of the state dict.
-    sinr_noise_db : float
-        The fitted measurement noise.
+        A config already checked by :func:`gdbn.state.check_config`.
+    kind : str
+        The class rebuilt, named in the error.
 
     Returns
     -------
-    SignalGDBN
+    dict
+        ``{"sinr_noise_db_": float, ..., "calibration_missions_": list of int}``.
 
     Raises
     ------
     ValueError
-        When arrays or config do not come from ``SignalDictionary.state_dict``.
+        Naming the missing fitted scalars and parts.
     """
-    missing = [k for k in (*STATE_ARRAYS, "threshold") if k not in arrays]
-    if missing or config.get("kind") != KIND:
+    fitted, parts = config["fitted"], config.get("parts")
+    names = [n.removesuffix("_") for n in FITTED_SCALARS]
+    missing = [n for n in names if n not in fitted]
+    if missing or not isinstance(parts, dict) or not isinstance(parts.get("gdbn"), dict):
         raise ValueError(
-            f"arrays and config must come from SignalDictionary.state_dict; missing arrays "
-            f"{missing}, config kind {config.get('kind')!r}"
+            f"config must hold fitted {names} and the "
+            f"part 'gdbn' to rebuild a {kind}; missing fitted {missing}, parts "
+            f"{sorted(parts) if isinstance(parts, dict) else parts!r}"
         )
-    params = {k: config["params"][k] for k in GDBN_PARAMS}
-    return SignalGDBN.from_fitted(arrays, {"sinr_noise_db": sinr_noise_db, **params})
+    return {n: from_json(fitted[n.removesuffix("_")]) for n in FITTED_SCALARS}

@@ -4,8 +4,9 @@ This module owns the array work behind :meth:`SignalGDBN.fit_arrays`: the
 checks of the concatenated training streams, the fast nearest-letter
 assignment, the counts of letter and jammer transitions split by ``J_t``, the
 smoothed tables within their structural support and the composite
-letter-level table; and :data:`STATE_ARRAYS`, the names of what a fitted
-signal GDBN saves.
+letter-level table. Fitting and ``SignalGDBN.from_state_dict`` both build
+the smoothed tables here, so a restored model's tables equal the fitted ones
+bit for bit.
 
 References
 ----------
@@ -21,15 +22,12 @@ import torch
 
 from gdbn.gng import GrowingNeuralGas
 from gdbn.models.signal.features import KIND_J, KIND_PREV
-from gdbn.transitions import TransitionTable
 
 __all__ = [
-    "STATE_ARRAYS",
     "check_training_arrays",
     "count_tables",
     "nearest_node",
     "signal_tables",
-    "table_with_counts",
 ]
 
 
@@ -67,22 +65,6 @@ def nearest_node(gng: GrowingNeuralGas, X: np.ndarray, chunk: int = 1 << 18) -> 
         block += const
         out[start : start + chunk] = block.argmin(-1)
     return out
-
-
-#: What :meth:`SignalGDBN.fitted_arrays` holds, in order.
-STATE_ARRAYS = (
-    "letter_means",
-    "letter_covs",
-    "letter_counts",
-    "letter_kinds",
-    "transition_counts",
-    "initial_counts",
-    "jammer_counts",
-    "jammer_initial_counts",
-    "drift",
-    "process_cov",
-    "observation_cov",
-)
 
 
 def check_training_arrays(
@@ -237,29 +219,3 @@ def signal_tables(
         "composite": composite,
         "composite_initial": composite_initial,
     }
-
-
-def table_with_counts(
-    probs: torch.Tensor, initial_probs: torch.Tensor, counts: torch.Tensor, initial_counts: Any
-) -> TransitionTable:
-    """Build the composite letter table with its observed counts beside it.
-
-    The one place this package sets a TransitionTable's fitted attributes
-    from outside the class (``counts_``, ``initial_counts_``); swap it for
-    ``TransitionTable.from_state_dict`` once that exists.
-
-    Parameters
-    ----------
-    probs : Tensor of shape (K, K)
-    initial_probs : Tensor of shape (K,)
-    counts : Tensor of shape (K, K)
-    initial_counts : Tensor of shape (K,)
-
-    Returns
-    -------
-    TransitionTable
-    """
-    table = TransitionTable.from_probs(probs, initial_probs)
-    table.counts_ = counts
-    table.initial_counts_ = initial_counts
-    return table
