@@ -21,7 +21,8 @@ modules, by responsibility:
 * :mod:`~gdbn.models.signal.calibration` - :func:`calibrate_threshold`;
 * :mod:`~gdbn.models.signal.dictionary` - :class:`SignalDictionary`, the
   fitted estimator (a GDBN with the jammer level);
-* :mod:`~gdbn.models.signal.state` - its state dict;
+* :mod:`~gdbn.models.signal.state` - what its state dict holds beside the
+  letter level;
 * :mod:`~gdbn.models.signal.evaluation` - detection metrics.
 
 References

@@ -5,8 +5,10 @@ This module owns :class:`SignalDictionary`: a
 whose Pyro model is ``J_t -> letter_t -> x_t -> z_t``) that fits itself on a
 demonstration dataset (:meth:`SignalDictionary.fit_dataset`, with the
 calibration of the detection threshold on held-out nominal streams), builds
-streaming detectors, scores batches of streams and evaluates detection, and
-saves and restores itself (``state_dict`` / ``from_state_dict``).
+streaming detectors, scores batches of streams and evaluates detection. It
+saves and restores itself through the state dict it inherits (kind
+``"SignalDictionary"``, its letter level as part ``"gdbn"``, its fitted
+scalars; ``docs/design.md``, "State dicts").
 
 References
 ----------
@@ -32,8 +34,7 @@ from gdbn.models.signal.features import signal_features
 from gdbn.models.signal.filtering import DetectionBlock, initial_state, run_filter
 from gdbn.models.signal.letters import SignalGDBN
 from gdbn.models.signal.model import SignalJammerGDBN
-from gdbn.models.signal.state import FITTED_SCALARS, GDBN_PARAMS, fitted_scalars
-from gdbn.state import check_config, make_config, prefixed, unprefixed
+from gdbn.models.signal.state import FITTED_SCALARS, GDBN_PARAMS
 
 __all__ = ["SignalDictionary"]
 
@@ -311,53 +312,9 @@ class SignalDictionary(SignalJammerGDBN):
 
     # --------------------------------------------------------------- state
 
-    def state_dict(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-        """All fitted state as tensors and a strict-JSON config (``gdbn.state``).
-
-        Returns
-        -------
-        arrays : dict of str to Tensor
-            The letter level's arrays under ``"gdbn."``
-            (:meth:`SignalGDBN.state_dict`: its counts, dynamics, transition
-            table ``gdbn.table.*`` and vocabularies ``gdbn.vocabularies.<k>.*``).
-        config : dict
-            Kind ``"SignalDictionary"``, schema, params, fitted scalars
-            (``sinr_noise_db``, ``step_m``, ``threshold``, ``calibration``,
-            ``train_missions``, ``calibration_missions``) and part ``"gdbn"``.
-        """
-        check_is_fitted(self, ["gdbn_", *FITTED_SCALARS])
-        gdbn_arrays, gdbn_config = self.gdbn_.state_dict()
-        fitted = {name.removesuffix("_"): getattr(self, name) for name in FITTED_SCALARS}
-        config = make_config(self, fitted, {"gdbn": gdbn_config})
-        return prefixed(gdbn_arrays, "gdbn"), config
-
-    @classmethod
-    def from_state_dict(cls, arrays: dict[str, Any], config: dict[str, Any]) -> SignalDictionary:
-        """Rebuild a fitted dictionary from :meth:`state_dict` output.
-
-        Parameters
-        ----------
-        arrays : dict of str to Tensor
-        config : dict
-
-        Returns
-        -------
-        SignalDictionary
-            Its detector, scores and generated sequences equal the original's.
-
-        Raises
-        ------
-        ValueError
-            If ``config["kind"]`` is not ``"SignalDictionary"`` (e.g. a bundle
-            of the former ``"signal_dictionary"`` format), the schema differs,
-            or an array, fitted scalar or part is missing.
-        """
-        self = cls(**check_config(config, cls.__name__))
-        scalars = fitted_scalars(config, cls.__name__)
-        self.gdbn_ = SignalGDBN.from_state_dict(unprefixed(arrays, "gdbn"), config["parts"]["gdbn"])
-        for name, value in scalars.items():
-            setattr(self, name, value)
-        return self
+    #: Stored in ``config["fitted"]`` beside the letter level (part ``"gdbn"``)
+    #: by the inherited :meth:`state_dict` / :meth:`from_state_dict`.
+    state_scalars = FITTED_SCALARS
 
     # -------------------------------------------------------------- queries
 

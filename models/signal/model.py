@@ -30,6 +30,9 @@ import torch
 from gdbn._checks import check_is_fitted
 from gdbn.base import GDBN
 from gdbn.models.signal.features import signal_features, sinr_features
+from gdbn.models.signal.letters import SignalGDBN
+from gdbn.models.signal.state import fitted_scalars
+from gdbn.state import check_config, make_config, prefixed, unprefixed
 
 __all__ = ["SignalJammerGDBN"]
 
@@ -84,12 +87,18 @@ class SignalJammerGDBN(GDBN):
     A subclass sets ``gdbn_`` (a fitted
     :class:`~gdbn.models.signal.letters.SignalGDBN`); the fitted level
     attributes (``letter_means_``, ``table_``, ``jammer_transition_``, ...,
-    see ``LEVEL_ATTRIBUTES``) are read through it.
+    see ``LEVEL_ATTRIBUTES``) are read through it. Its state dict holds that
+    GDBN's as part ``"gdbn"`` (arrays under ``"gdbn."``) and the subclass's
+    fitted scalars listed in :attr:`state_scalars`.
 
     References
     ----------
     Krayani et al., Fig. 4(c).
     """
+
+    #: Fitted attributes beside ``gdbn_`` stored in ``config["fitted"]``
+    #: (a subclass lists its own).
+    state_scalars: tuple[str, ...] = ()
 
     def __getattr__(self, name: str) -> Any:
         # Only reached when normal lookup fails: the level parameters live on
@@ -248,3 +257,52 @@ class SignalJammerGDBN(GDBN):
                     f"{tuple(z.shape)}"
                 )
         return super().model(n_steps, z, n_samples, data=data, context=context)
+
+    # --------------------------------------------------------------- state
+
+    def state_dict(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+        """Return the fitted letter level and scalars as tensors and a strict-JSON config.
+
+        Returns
+        -------
+        arrays : dict of str to Tensor
+            ``gdbn_``'s arrays (:meth:`SignalGDBN.state_dict`: counts,
+            dynamics, ``table.*``, ``vocabularies.<k>.*``) under ``"gdbn."``.
+        config : dict
+            Kind (the class name), schema, params, the fitted scalars of
+            :attr:`state_scalars` (without their trailing ``_``) and part
+            ``"gdbn"``.
+        """
+        check_is_fitted(self, ("gdbn_", *self.state_scalars))
+        gdbn_arrays, gdbn_config = self.gdbn_.state_dict()
+        fitted = {name.removesuffix("_"): getattr(self, name) for name in self.state_scalars}
+        return prefixed(gdbn_arrays, "gdbn"), make_config(self, fitted, {"gdbn": gdbn_config})
+
+    @classmethod
+    def from_state_dict(cls, arrays: dict[str, Any], config: dict[str, Any]) -> Any:
+        """Rebuild a fitted model from :meth:`state_dict` output.
+
+        Parameters
+        ----------
+        arrays : dict of str to Tensor
+        config : dict
+
+        Returns
+        -------
+        SignalJammerGDBN
+            Of class ``cls``; its level parameters, scores and generated
+            sequences equal the original's bit for bit.
+
+        Raises
+        ------
+        ValueError
+            If ``config["kind"]`` is not the class name (e.g. a bundle of the
+            former ``"signal_dictionary"`` format), the schema differs, or an
+            array, fitted scalar or part is missing.
+        """
+        self = cls(**check_config(config, cls.__name__))
+        scalars = fitted_scalars(config, cls.state_scalars, cls.__name__)
+        self.gdbn_ = SignalGDBN.from_state_dict(unprefixed(arrays, "gdbn"), config["parts"]["gdbn"])
+        for name, value in scalars.items():
+            setattr(self, name, value)
+        return self

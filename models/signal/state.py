@@ -34,6 +34,7 @@ GDBN_PARAMS = (
 )
 
 #: Fitted attributes of SignalDictionary stored in ``config["fitted"]``
+#: (its ``state_scalars``)
 #: (without the trailing underscore). The fit timings are not: they differ
 #: between identical fits.
 FITTED_SCALARS = (
@@ -46,20 +47,22 @@ FITTED_SCALARS = (
 )
 
 
-def fitted_scalars(config: dict[str, Any], kind: str) -> dict[str, Any]:
+def fitted_scalars(config: dict[str, Any], names: tuple[str, ...], kind: str) -> dict[str, Any]:
     """Return the fitted scalars of a checked config, keyed by attribute name.
 
     Parameters
     ----------
     config : dict
         A config already checked by :func:`gdbn.state.check_config`.
+    names : tuple of str
+        The fitted attributes (``"threshold_"``, ...) stored without their ``_``.
     kind : str
         The class rebuilt, named in the error.
 
     Returns
     -------
     dict
-        ``{"sinr_noise_db_": float, ..., "calibration_missions_": list of int}``.
+        ``{name: value}`` (e.g. ``{"threshold_": float, ...}``).
 
     Raises
     ------
@@ -67,12 +70,12 @@ def fitted_scalars(config: dict[str, Any], kind: str) -> dict[str, Any]:
         Naming the missing fitted scalars and parts.
     """
     fitted, parts = config["fitted"], config.get("parts")
-    names = [n.removesuffix("_") for n in FITTED_SCALARS]
-    missing = [n for n in names if n not in fitted]
+    stored = [n.removesuffix("_") for n in names]
+    missing = [n for n in stored if n not in fitted]
     if missing or not isinstance(parts, dict) or not isinstance(parts.get("gdbn"), dict):
         raise ValueError(
-            f"config must hold fitted {names} and the "
+            f"config must hold fitted {stored} and the "
             f"part 'gdbn' to rebuild a {kind}; missing fitted {missing}, parts "
             f"{sorted(parts) if isinstance(parts, dict) else parts!r}"
         )
-    return {n: from_json(fitted[n.removesuffix("_")]) for n in FITTED_SCALARS}
+    return {n: from_json(fitted[n.removesuffix("_")]) for n in names}
