@@ -645,3 +645,38 @@ def test_from_state_dict_refuses_the_former_format_and_names_what_is_missing(fit
         SignalDictionary.from_state_dict(arrays, {**config, "parts": {"gdbn": no_vocab}})
     with pytest.raises(NotFittedError):
         SignalDictionary().state_dict()
+
+
+def test_signal_gdbn_round_trip_on_its_own(train_dataset):
+    # The letter level fitted directly (SignalGDBN.fit), restored through its
+    # own from_state_dict: its table and four vocabularies come back through
+    # theirs, the smoothed tables are rebuilt from the counts bit for bit.
+    seqs = _streams(train_dataset, n=8)
+    g = SignalGDBN(random_state=0).fit(seqs)
+    arrays, config = g.state_dict()
+    h = SignalGDBN.from_state_dict(arrays, json.loads(json.dumps(config, allow_nan=False)))
+    assert config["kind"] == "SignalGDBN" and config["schema"] == SCHEMA
+    for name in (
+        "letter_tables_",
+        "letter_initial_",
+        "jammer_transition_",
+        "jammer_initial_",
+        "letter_kinds_",
+        "letter_jammed_",
+        "transition_counts_",
+        "observation_cov_",
+    ):
+        assert torch.equal(getattr(g, name), getattr(h, name)), name
+    for name in ("probs_", "initial_probs_", "counts_", "initial_counts_", "jump_probs_"):
+        assert torch.equal(getattr(g.table_, name), getattr(h.table_, name)), name
+    crossing = next(s for s in seqs if s[:, 1].any())[:120]
+    assert torch.equal(
+        g.diagnostic_message(signal_features(crossing[:, 0])),
+        h.diagnostic_message(signal_features(crossing[:, 0])),
+    )
+    assert torch.equal(
+        g.abnormality(crossing, n_particles=50, seed=0),
+        h.abnormality(crossing, n_particles=50, seed=0),
+    )
+    ga, gb = g.generate(12, seed=5), h.generate(12, seed=5)
+    assert ga.keys() == gb.keys() and all(torch.equal(ga[k], gb[k]) for k in ga)
