@@ -5,8 +5,10 @@ This module owns :class:`SignalDictionary`: a
 whose Pyro model is ``J_t -> letter_t -> x_t -> z_t``) that fits itself on a
 demonstration dataset (:meth:`SignalDictionary.fit_dataset`, with the
 calibration of the detection threshold on held-out nominal streams), builds
-streaming detectors, scores batches of streams and evaluates detection, and
-saves and restores itself (``state_dict`` / ``from_state_dict``).
+streaming detectors, scores batches of streams and evaluates detection. It
+saves and restores itself through the state dict it inherits (kind
+``"SignalDictionary"``, its letter level as part ``"gdbn"``, its fitted
+scalars; ``docs/design.md``, "State dicts").
 
 References
 ----------
@@ -32,7 +34,7 @@ from gdbn.models.signal.features import signal_features
 from gdbn.models.signal.filtering import DetectionBlock, initial_state, run_filter
 from gdbn.models.signal.letters import SignalGDBN
 from gdbn.models.signal.model import SignalJammerGDBN
-from gdbn.models.signal.state import DICT_PARAMS, GDBN_PARAMS, KIND, restore_gdbn, state_arrays
+from gdbn.models.signal.state import FITTED_SCALARS, GDBN_PARAMS
 
 __all__ = ["SignalDictionary"]
 
@@ -223,8 +225,6 @@ class SignalDictionary(SignalJammerGDBN):
         """
         self._validate_params()
         t0 = time.perf_counter()
-        self._validate_params()
-        t0 = time.perf_counter()
         steps = dataset.steps(columns=_COLUMNS)
         col = {name: steps.column(name).to_numpy() for name in _COLUMNS}
         train_ids, cal_ids = self._split_missions(col["mission_id"].astype(np.int64), mission_ids)
@@ -312,59 +312,9 @@ class SignalDictionary(SignalJammerGDBN):
 
     # --------------------------------------------------------------- state
 
-    # --------------------------------------------------------------- state
-
-    def state_dict(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-        """All fitted arrays and the JSON configuration.
-
-        Returns
-        -------
-        arrays : dict of str to Tensor
-            ``letter_means`` (K, 2), ``letter_covs`` (K, 2, 2), ``letter_counts``
-            (K,), ``letter_kinds`` (K,), ``transition_counts`` (2, K, K),
-            ``initial_counts`` (2, K), ``jammer_counts`` (2, 2),
-            ``jammer_initial_counts`` (2,), ``drift`` (K, 2), ``process_cov``,
-            ``observation_cov`` (2, 2) and ``threshold`` (1,). The tables are
-            rebuilt from the counts.
-        config : dict
-            Constructor parameters and fitted scalars (``sinr_noise_db_``,
-            ``step_m_``, the calibration record, the split).
-        """
-        check_is_fitted(self, ["gdbn_", "threshold_"])
-        config = {
-            "kind": KIND,
-            "params": {k: getattr(self, k) for k in DICT_PARAMS},
-            "sinr_noise_db_": self.sinr_noise_db_,
-            "step_m_": self.step_m_,
-            "calibration_": self.calibration_,
-            "train_missions_": list(self.train_missions_),
-            "calibration_missions_": list(self.calibration_missions_),
-        }
-        return state_arrays(self.gdbn_, self.threshold_), config
-
-    @classmethod
-    def from_state_dict(cls, arrays: dict[str, Any], config: dict[str, Any]) -> SignalDictionary:
-        """Rebuild a fitted dictionary from :meth:`state_dict` output.
-
-        Parameters
-        ----------
-        arrays : dict of str to Tensor
-        config : dict
-
-        Returns
-        -------
-        SignalDictionary
-        """
-        gdbn_model = restore_gdbn(arrays, config, float(config.get("sinr_noise_db_", "nan")))
-        self = cls(**config["params"])
-        self.sinr_noise_db_ = float(config["sinr_noise_db_"])
-        self.step_m_ = float(config["step_m_"])
-        self.gdbn_ = gdbn_model
-        self.threshold_ = float(torch.as_tensor(arrays["threshold"]).reshape(-1)[0])
-        self.calibration_ = config["calibration_"]
-        self.train_missions_ = list(config["train_missions_"])
-        self.calibration_missions_ = list(config["calibration_missions_"])
-        return self
+    #: Stored in ``config["fitted"]`` beside the letter level (part ``"gdbn"``)
+    #: by the inherited :meth:`state_dict` / :meth:`from_state_dict`.
+    state_scalars = FITTED_SCALARS
 
     # -------------------------------------------------------------- queries
 
