@@ -22,6 +22,11 @@ from gdbn.state import (
 from gdbn.transitions import TransitionTable
 
 
+def test_every_gdbn_carries_the_convention():
+    # First among the bases, so a variant's state_dict is the convention's.
+    assert GDBN.__mro__[1] is StateDictMixin
+
+
 class LevelGDBN(GDBN):
     """A sensor at one of three levels; letters learned by the GNG."""
 
