@@ -87,7 +87,12 @@ def enumeration_report(T: int = 200) -> dict:
     torch.set_num_threads(1)
     d = fitted_dictionary()
     s = d.generate(T, seed=0)
-    rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    # VmHWM, not ru_maxrss: the kernel carries the parent's peak into a child
+    # started by (v)fork + exec, so under a large pytest process ru_maxrss
+    # reported the test session's ~1 GB, not this process's.
+    rss_before = _peak_mb()
+    if rss_before != rss_before:  # no /proc: ru_maxrss is the best there is
+        rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     reset = _reset_peak()
 
     def model():
@@ -116,7 +121,8 @@ def enumeration_report(T: int = 200) -> dict:
         "jammed_steps": int(s["J"].sum()),
         "jammed_recall": float((J[s["J"] == 1] == 1).double().mean()),
         "rss_before_mb": rss_before,
-        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        # the whole process: imports and fit before the reset, enumeration after
+        "peak_rss_mb": max(rss_before, _peak_mb()) if reset else rss_before,
         "enumeration_peak_rss_mb": _peak_mb() if reset else None,
     }
 

@@ -200,8 +200,8 @@ def test_detector_equals_enumeration_on_the_collapsed_model(fitted):
 
 
 def test_enumerating_a_200_step_trace_fits_in_1_gb(tmp_path):
-    # A fresh process so that ru_maxrss is this enumeration's peak, not the
-    # test session's (it includes importing torch and pyro: ~0.4 GB).
+    # A fresh process, whose VmHWM is its own peak, not the test session's
+    # (it includes importing torch and pyro: ~0.4 GB).
     env = dict(os.environ, OMP_NUM_THREADS="1")
     out = subprocess.run(
         [sys.executable, str(TESTS / "signal_synthetic.py"), "200"],
@@ -214,8 +214,8 @@ def test_enumerating_a_200_step_trace_fits_in_1_gb(tmp_path):
     assert out.returncode == 0, out.stderr[-3000:]
     r = json.loads(out.stdout.strip().splitlines()[-1])
     print(r)
-    # ru_maxrss: the whole process (imports, fit, enumeration); VmHWM after a
-    # reset: from the end of the fit to the end of the enumeration.
+    # peak_rss_mb: the whole process (imports, fit, enumeration);
+    # enumeration_peak_rss_mb: from the end of the fit to the end of the enumeration.
     assert r["peak_rss_mb"] < 1024, r
     if r["enumeration_peak_rss_mb"] is not None:
         assert r["enumeration_peak_rss_mb"] < 1024, r
