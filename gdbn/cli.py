@@ -235,6 +235,40 @@ def train(
     )
 
 
+@app.command("inspect")
+def inspect_command(
+    model: Annotated[Path, typer.Argument(help="World-model bundle written by `gdbn train`.")],
+    as_json: Annotated[bool, typer.Option("--json", help="Print strict JSON.")] = False,
+    plot: Annotated[
+        Path | None, typer.Option(help="Directory for PNGs of the learned vocabularies.")
+    ] = None,
+) -> None:
+    """Print what a world model holds: training data, vocabularies, tokens, thresholds."""
+    if plot is not None and plot.exists() and not plot.is_dir():
+        fail(f"--plot: {str(plot)!r} is a file, expected a directory")
+    if plot is not None and not (plot.parent if str(plot.parent) else Path(".")).is_dir():
+        fail(f"--plot: directory {str(plot.parent)!r} does not exist")
+    from gdbn.inference.inspection import format_summary, plot_model, summarise_model
+    from gdbn.models.world import WorldModel
+
+    try:
+        world = WorldModel.load(model)
+        summary = {"model": str(model), **summarise_model(world)}
+    except (ValueError, TypeError) as exc:  # BundleError, and a tampered manifest's meta too
+        fail(f"MODEL: {exc}")
+    except RecursionError:
+        fail(f"MODEL: manifest.json in {str(model)!r} is nested too deep")
+    typer.echo(json.dumps(summary, indent=2, allow_nan=False) if as_json
+               else format_summary(summary))
+    if plot is not None:
+        try:
+            written = plot_model(world, plot)
+        except (OSError, ValueError) as exc:
+            fail(f"--plot: cannot write {str(plot)!r}: {getattr(exc, 'strerror', None) or exc}")
+        for path in written:  # on stderr: with --json, stdout is the JSON document alone
+            typer.echo(f"wrote {path}", err=True)
+
+
 POLICIES = ("bai", "expert", "unaware", "qlearning", "qlearning_insitu")
 
 
