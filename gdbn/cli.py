@@ -237,7 +237,9 @@ def train(
 
 @app.command("inspect")
 def inspect_command(
-    model: Annotated[Path, typer.Argument(help="World-model bundle written by `gdbn train`.")],
+    model: Annotated[
+        Path, typer.Argument(metavar="MODEL", help="World-model bundle written by `gdbn train`.")
+    ],
     as_json: Annotated[bool, typer.Option("--json", help="Print strict JSON.")] = False,
     plot: Annotated[
         Path | None, typer.Option(help="Directory for PNGs of the learned vocabularies.")

@@ -15,6 +15,7 @@ only through their fitted attributes and public accessors. See
 
 from __future__ import annotations
 
+import json
 import math
 import os
 from pathlib import Path
@@ -35,6 +36,9 @@ PLOT_NAMES = ("signal_letters.png", "motion_words.png", "plan_graph.png")
 # One colour per signal-letter kind (KIND_NAMES order: nominal, entry, jammed, exit).
 _KIND_COLOURS = ("tab:blue", "tab:orange", "tab:red", "tab:green")
 _DPI = 110
+# Training keys the text shows on their own lines; any other recorded key follows them.
+_SHOWN = ("dataset", "dataset_manifest_sha256", "missions", "dataset_config", "random_state",
+          "options", "fit_seconds")
 
 
 def _plain(value: Any) -> Any:
@@ -60,7 +64,7 @@ def _training_summary(model: Any) -> dict[str, Any]:
                 f"training.{key}: expected a dict, got {type(training[key]).__name__}"
             )
     config = training.get("dataset_config", {})
-    return {
+    known = {
         "dataset": training.get("dataset"),
         "dataset_manifest_sha256": training.get("dataset_manifest_sha256"),
         "missions": config.get("missions"),
@@ -69,6 +73,8 @@ def _training_summary(model: Any) -> dict[str, Any]:
         "options": training.get("options", {}),
         "fit_seconds": training.get("fit_seconds", {}),
     }
+    # what later bundles record beside these (the world, the training config) is shown as is
+    return {**known, **{k: v for k, v in training.items() if k not in known}}
 
 
 def _plan_summary(plan: Any) -> dict[str, Any]:
@@ -180,6 +186,8 @@ def inspect_model(path: str | os.PathLike[str]) -> dict[str, Any]:
 
 
 def _fmt(value: Any, digits: int = 4) -> str:
+    if isinstance(value, (dict, list)):
+        return json.dumps(value)
     if isinstance(value, float):
         return f"{value:.{digits}g}"
     return "n/a" if value is None else str(value)
@@ -205,7 +213,7 @@ def _format_training(t: dict[str, Any]) -> list[str]:
         f"  random_state       {_fmt(t['random_state'])}",
         f"  options            {_fmt_mapping(t['options']) if t['options'] else 'defaults'}",
         f"  fit seconds        {fit or 'n/a'}",
-    ]
+    ] + [f"  {key:<18} {_fmt_mapping(value)}" for key, value in t.items() if key not in _SHOWN]
 
 
 def format_summary(summary: dict[str, Any]) -> str:
@@ -221,7 +229,7 @@ def format_summary(summary: dict[str, Any]) -> str:
     str
     """
     p, m, s = summary["plan"], summary["motion"], summary["signal"]
-    lines = [f"world model {summary.get('model', '')}".rstrip()]
+    lines = [f"world-model bundle {summary.get('model', '')}".rstrip()]
     lines += _format_training(summary["training"])
     lines += [
         "plan (Dictionary 1)",

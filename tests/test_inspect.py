@@ -84,6 +84,18 @@ def test_text_names_every_section_and_number(bundle, world):
         assert f"{radius:>8g}  {power:>7g}" in text
 
 
+def test_training_keys_of_later_bundles_are_shown_as_recorded(world):
+    from dataclasses import replace
+
+    from gdbn.inference.inspection import format_summary, summarise_model
+
+    later = replace(world, training_={**world.training_, "world": {"channel": {"model": "gated"}}})
+    summary = summarise_model(later)
+    assert summary["training"]["world"] == {"channel": {"model": "gated"}}
+    assert '  world              channel {"model": "gated"}' in format_summary(summary)
+    assert "world" not in summarise_model(world)["training"]
+
+
 def test_plot_writes_three_readable_pngs(bundle, tmp_path):
     out = tmp_path / "plots"
     r = invoke("inspect", bundle, "--json", "--plot", out)
