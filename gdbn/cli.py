@@ -246,27 +246,28 @@ def inspect_command(
     ] = None,
 ) -> None:
     """Print what a world model holds: training data, vocabularies, tokens, thresholds."""
-    if plot is not None and plot.exists() and not plot.is_dir():
-        fail(f"--plot: {str(plot)!r} is a file, expected a directory")
-    if plot is not None and not (plot.parent if str(plot.parent) else Path(".")).is_dir():
-        fail(f"--plot: directory {str(plot.parent)!r} does not exist")
-    from gdbn.inference.inspection import format_summary, plot_model, summarise_model
+    from gdbn.inference import inspection
     from gdbn.models.world import WorldModel
 
+    if plot is not None:  # before the model loads: a bad --plot leaves nothing behind
+        try:
+            inspection.check_plot_dir(plot)
+        except ValueError as exc:
+            fail(f"--plot: {exc}")
     try:
         world = WorldModel.load(model)
-        summary = {"model": str(model), **summarise_model(world)}
+        summary = {"model": str(model), **inspection.summarise_model(world)}
     except (ValueError, TypeError) as exc:  # BundleError, and a tampered manifest's meta too
         fail(f"MODEL: {exc}")
     except RecursionError:
         fail(f"MODEL: manifest.json in {str(model)!r} is nested too deep")
     typer.echo(json.dumps(summary, indent=2, allow_nan=False) if as_json
-               else format_summary(summary))
+               else inspection.format_summary(summary))
     if plot is not None:
         try:
-            written = plot_model(world, plot)
-        except (OSError, ValueError) as exc:
-            fail(f"--plot: cannot write {str(plot)!r}: {getattr(exc, 'strerror', None) or exc}")
+            written = inspection.plot_model(world, plot)
+        except OSError as exc:
+            fail(f"--plot: cannot write {str(plot)!r}: {exc.strerror or exc}")
         for path in written:  # on stderr: with --json, stdout is the JSON document alone
             typer.echo(f"wrote {path}", err=True)
 

@@ -15,6 +15,7 @@ only through their fitted attributes and public accessors. See
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -25,6 +26,7 @@ import numpy as np
 
 __all__ = [
     "PLOT_NAMES",
+    "check_plot_dir",
     "format_summary",
     "inspect_model",
     "plot_model",
@@ -373,6 +375,31 @@ def _plot_plan_graph(plan: Any, path: Path) -> Path:
     return save_figure(fig, path, bbox_inches="tight")
 
 
+def check_plot_dir(out_dir: str | os.PathLike[str]) -> Path:
+    """Check that ``out_dir`` can hold the plots: a directory, or a new one in an existing parent.
+
+    Parameters
+    ----------
+    out_dir : path
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    ValueError
+        When ``out_dir`` is an existing file or its parent does not exist.
+    """
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{str(out)!r} is a file, expected a directory")
+    parent = out.parent if str(out.parent) else Path(".")
+    if not parent.is_dir():
+        raise ValueError(f"directory {str(parent)!r} does not exist")
+    return out
+
+
 def plot_model(model: Any, out_dir: str | os.PathLike[str]) -> list[Path]:
     """Draw the learned vocabularies of a world model as PNGs in ``out_dir``.
 
@@ -398,14 +425,10 @@ def plot_model(model: Any, out_dir: str | os.PathLike[str]) -> list[Path]:
     Raises
     ------
     ValueError
-        When ``out_dir`` is an existing file or its parent does not exist.
+        When ``out_dir`` is an existing file or its parent does not exist
+        (:func:`check_plot_dir`).
     """
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"out_dir: expected a directory, got the file {str(out)!r}")
-    parent = out.parent if str(out.parent) else Path(".")
-    if not parent.is_dir():
-        raise ValueError(f"out_dir: parent directory {str(parent)!r} does not exist")
+    out = check_plot_dir(out_dir)
     created = not out.exists()
     out.mkdir(exist_ok=True)
     drawers = (
@@ -421,6 +444,7 @@ def plot_model(model: Any, out_dir: str | os.PathLike[str]) -> list[Path]:
         for path in written:
             path.unlink(missing_ok=True)
         if created:
-            out.rmdir()
+            with contextlib.suppress(OSError):  # never hide the first error
+                out.rmdir()
         raise
     return written

@@ -94,6 +94,12 @@ def test_training_keys_of_later_bundles_are_shown_as_recorded(world):
     assert summary["training"]["world"] == {"channel": {"model": "gated"}}
     assert '  world              channel {"model": "gated"}' in format_summary(summary)
     assert "world" not in summarise_model(world)["training"]
+    odd = replace(world, training_={**world.training_, "fit_seconds": {"plan_s": float("nan")}})
+    summary = summarise_model(odd)  # non-finite numbers print as null: strict JSON
+    assert json.loads(json.dumps(summary, allow_nan=False))["training"]["fit_seconds"] == {
+        "plan_s": None
+    }
+    assert "fit seconds        plan n/a s" in format_summary(summary)
 
 
 def test_plot_writes_three_readable_pngs(bundle, tmp_path):
