@@ -232,3 +232,14 @@ def test_fuzzed_known_bugs_exit_2(bug, bundle, tmp_path):
         (copy / "manifest.json").write_text(json.dumps(m))
         r = invoke("inspect", copy)
         assert r.exit_code == 2 and "MODEL" in r.output, (label, r.output, r.exception)
+
+
+def test_unwritable_plot_exits_2_and_keeps_the_directory_as_it_was(bundle, tmp_path):
+    out = tmp_path / "plots"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    (out / PLOT_NAMES[-1]).mkdir()  # the last figure cannot replace a directory
+    r = invoke("inspect", bundle, "--plot", out)
+    assert r.exit_code == 2 and "--plot: cannot write" in r.output, r.output
+    assert sorted(p.name for p in out.iterdir()) == sorted(["notes.txt", PLOT_NAMES[-1]])
+    assert (out / "notes.txt").read_text() == "mine"
