@@ -235,6 +235,43 @@ def train(
     )
 
 
+@app.command("inspect")
+def inspect_command(
+    model: Annotated[
+        Path, typer.Argument(metavar="MODEL", help="World-model bundle written by `gdbn train`.")
+    ],
+    as_json: Annotated[bool, typer.Option("--json", help="Print strict JSON.")] = False,
+    plot: Annotated[
+        Path | None, typer.Option(help="Directory for PNGs of the learned vocabularies.")
+    ] = None,
+) -> None:
+    """Print what a world model holds: training data, vocabularies, tokens, thresholds."""
+    from gdbn.inference import inspection
+    from gdbn.models.world import WorldModel
+
+    if plot is not None:  # before the model loads: a bad --plot leaves nothing behind
+        try:
+            inspection.check_plot_dir(plot)
+        except ValueError as exc:
+            fail(f"--plot: {exc}")
+    try:
+        world = WorldModel.load(model)
+        summary = {"model": str(model), **inspection.summarise_model(world)}
+    except (ValueError, TypeError) as exc:  # BundleError, and a tampered manifest's meta too
+        fail(f"MODEL: {exc}")
+    except RecursionError:
+        fail(f"MODEL: manifest.json in {str(model)!r} is nested too deep")
+    typer.echo(json.dumps(summary, indent=2, allow_nan=False) if as_json
+               else inspection.format_summary(summary))
+    if plot is not None:
+        try:
+            written = inspection.plot_model(world, plot)
+        except OSError as exc:
+            fail(f"--plot: cannot write {str(plot)!r}: {exc.strerror or exc}")
+        for path in written:  # on stderr: with --json, stdout is the JSON document alone
+            typer.echo(f"wrote {path}", err=True)
+
+
 POLICIES = ("bai", "expert", "unaware", "qlearning", "qlearning_insitu")
 
 
