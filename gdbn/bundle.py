@@ -213,6 +213,11 @@ def _check_declared(root: Path, arrays: dict[str, torch.Tensor], declared: dict)
         )
     for name, spec in declared.items():
         t = arrays[name]
+        if not isinstance(spec, dict):
+            raise BundleError(
+                f"bundle {str(root)!r}: manifest.json arrays[{name!r}] must be an object with "
+                f"'shape' and 'dtype'; got {spec!r}"
+            )
         if list(t.shape) != list(spec.get("shape", [])) or _dtype_name(t) != spec.get("dtype"):
             raise BundleError(
                 f"bundle {str(root)!r}: array {name!r} has shape {list(t.shape)} "

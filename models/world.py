@@ -156,6 +156,10 @@ class WorldModel:
         """
         arrays, manifest = read_bundle(directory, WORLD_MODEL_KIND)
         meta = manifest.get("meta", {})
+        if not isinstance(meta, dict):
+            raise BundleError(
+                f"bundle {str(directory)!r}: manifest.json 'meta' must be an object; got {meta!r}"
+            )
         configs = meta.get("dictionaries")
         if not isinstance(configs, dict) or sorted(configs) != sorted(_PARTS):
             raise BundleError(

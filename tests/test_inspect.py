@@ -154,15 +154,6 @@ def test_bad_inputs_exit_2_naming_the_field_and_write_nothing(bundle, tmp_path):
     assert "checksum" in invoke("inspect", tampered).output
 
 
-# Manifest keys whose wrong type another module does not catch yet (AttributeError, exit 1):
-# the per-array specs of "arrays" (gdbn/bundle.py, _check_declared calls spec.get) and
-# "meta" itself (models/world.py, WorldModel.load calls meta.get). See the strict xfail.
-KNOWN_BUGS = {
-    "array_spec": lambda trail: len(trail) == 2 and trail[0] == "arrays",
-    "meta": lambda trail: trail == ("meta",),
-}
-
-
 def _mutations(manifest: dict, rng: random.Random, select):
     """Yield (label, manifest) pairs: a key of the manifest dropped or given a wrong type.
 
@@ -198,8 +189,10 @@ def test_fuzzed_manifests_exit_0_or_2_and_never_write_a_partial_plot(bundle, tmp
     plots = tmp_path / "plots"
     refused = drawn = 0
     # seeded: the same 240 cases on every run
+    # The per-array specs and "meta" itself have their own regression test
+    # below; left out here, the seeded sample keeps reaching accepted bundles.
     cases = _mutations(manifest, random.Random(12),
-                       lambda t: not any(bug(t) for bug in KNOWN_BUGS.values()))
+                       lambda t: t != ("meta",) and not (len(t) == 2 and t[0] == "arrays"))
     for label, m in cases:
         (copy / "manifest.json").write_text(json.dumps(m))
         r = invoke("inspect", copy, "--json")
@@ -219,21 +212,6 @@ def test_fuzzed_manifests_exit_0_or_2_and_never_write_a_partial_plot(bundle, tmp
     assert refused > 100 and drawn == 3  # the harness reaches refusals and accepted bundles
 
 
-@pytest.mark.parametrize(
-    "bug",
-    [pytest.param(name, marks=pytest.mark.xfail(strict=True, raises=AssertionError,
-                                                reason=f"known bug: {name}"))
-     for name in KNOWN_BUGS],
-)
-def test_fuzzed_known_bugs_exit_2(bug, bundle, tmp_path):
-    manifest = json.loads((bundle / "manifest.json").read_text())
-    copy = shutil.copytree(bundle, tmp_path / "fuzz")
-    for label, m in _mutations(manifest, random.Random(12), KNOWN_BUGS[bug]):
-        (copy / "manifest.json").write_text(json.dumps(m))
-        r = invoke("inspect", copy)
-        assert r.exit_code == 2 and "MODEL" in r.output, (label, r.output, r.exception)
-
-
 def test_unwritable_plot_exits_2_and_keeps_the_directory_as_it_was(bundle, tmp_path):
     out = tmp_path / "plots"
     out.mkdir()
@@ -243,3 +221,19 @@ def test_unwritable_plot_exits_2_and_keeps_the_directory_as_it_was(bundle, tmp_p
     assert r.exit_code == 2 and "--plot: cannot write" in r.output, r.output
     assert sorted(p.name for p in out.iterdir()) == sorted(["notes.txt", PLOT_NAMES[-1]])
     assert (out / "notes.txt").read_text() == "mine"
+
+
+@pytest.mark.parametrize("trail", [("meta",), ("arrays", None)], ids=["meta", "array_spec"])
+def test_wrongly_typed_meta_or_array_spec_exits_2(trail, bundle, tmp_path):
+    # Regressions the fuzz found: both gave an AttributeError (exit 1) before.
+    copy = shutil.copytree(bundle, tmp_path / "bad")
+    manifest = json.loads((copy / "manifest.json").read_text())
+    node, key = manifest, trail[0]
+    if key == "arrays":
+        node, key = manifest["arrays"], next(iter(manifest["arrays"]))
+    for replacement in (None, "x", -1, [1]):
+        node[key] = replacement
+        (copy / "manifest.json").write_text(json.dumps(manifest))
+        r = invoke("inspect", copy)
+        assert r.exit_code == 2 and "MODEL" in r.output, (replacement, r.output, r.exception)
+        assert "Traceback" not in r.output
