@@ -67,7 +67,9 @@ from gdbn.datasets.writer import (
     _atomic_write_bytes,
     _check_output_dir,
     _existing_shard,
+    _make_output_dirs,
     _manifest,
+    _remove_empty_dirs,
     _unlink_quietly,
     _versions,
 )
@@ -294,21 +296,7 @@ def generate(
     retried = deaths = 0
     timings: dict[str, float] = {}
     if todo:
-        if executor is None:
-            executor = ExecutorFactory(workers, scheduler, preload=_PRELOAD)
-        try:
-            report = run_tasks(
-                executor,
-                _shard_task,
-                todo,
-                desc="generate",
-                unit="shard",
-                progress=progress,
-                retries=retries,
-            )
-        finally:
-            if isinstance(executor, ExecutorFactory):
-                executor.close()
+        report = _run_shards(root, todo, executor, workers, scheduler, progress, retries)
         retried, deaths = report.retried, report.worker_deaths
         for summary in report.results:
             done[summary["index"]] = summary
@@ -331,6 +319,48 @@ def generate(
         seconds=time.perf_counter() - t0,
         timings=timings,
     )
+
+
+def _run_shards(
+    root: Path,
+    todo: list[dict[str, Any]],
+    executor: Executor | Callable[[], Executor] | None,
+    workers: int | None,
+    scheduler: str | None,
+    progress: bool | None,
+    retries: int,
+):
+    """Run the shard tasks ``todo``; return their :class:`~gdbn.executors.TaskReport`.
+
+    The output folders are created only once the executor is reachable (a
+    Dask client connects first), and the ones this call created are removed
+    again if the job fails before writing into them: a failed job leaves no
+    empty folders behind.
+    """
+    if executor is None:
+        executor = ExecutorFactory(workers, scheduler, preload=_PRELOAD)
+    own = isinstance(executor, ExecutorFactory)  # a factory's Dask client is closed here
+    created: list[Path] = []
+    try:
+        if own:
+            # connects to the Dask scheduler (ConnectionError if unreachable)
+            executor.max_workers  # noqa: B018
+        created = _make_output_dirs(root)
+        return run_tasks(
+            executor,
+            _shard_task,
+            todo,
+            desc="generate",
+            unit="shard",
+            progress=progress,
+            retries=retries,
+        )
+    except BaseException:
+        _remove_empty_dirs(created)
+        raise
+    finally:
+        if own:
+            executor.close()
 
 
 def _plan_shards(

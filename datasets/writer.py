@@ -158,7 +158,10 @@ def _refuse_foreign(root: Path, path: Path, meta: dict[str, str]) -> None:
 
 
 def _check_output_dir(root: Path, fingerprint: str) -> None:
-    """Create the table directories, check they are writable and hold no foreign dataset."""
+    """Check that ``root`` can hold this dataset: a directory (or absent) with no foreign one.
+
+    Creates nothing: :func:`_make_output_dirs` does, once the job can start.
+    """
     if root.exists() and not root.is_dir():
         raise DatasetWriteError(
             errno.ENOTDIR, f"cannot write a dataset to '{root}': it exists and is not a directory"
@@ -176,15 +179,47 @@ def _check_output_dir(root: Path, fingerprint: str) -> None:
             )
         if recorded.get("config_sha256") != fingerprint:
             _refuse_foreign(root, manifest, {"config": json.dumps(recorded.get("config", {}))})
+
+
+def _make_output_dirs(root: Path) -> list[Path]:
+    """Create the table directories and check they are writable.
+
+    Returns
+    -------
+    list of Path
+        The directories this call created (``root``'s missing ancestors
+        included), deepest first: what :func:`_remove_empty_dirs` may remove
+        if the job fails.
+    """
+    created = [root / table for table in TABLES if not (root / table).exists()]
+    ancestor = root
+    while not ancestor.exists():  # ends at "." or "/", which exist
+        created.append(ancestor)
+        ancestor = ancestor.parent
     for table in TABLES:
         path = root / table
         try:
             path.mkdir(parents=True, exist_ok=True)
             fd, probe = tempfile.mkstemp(prefix=".write-probe.", suffix=".tmp", dir=path)
         except OSError as exc:
+            _remove_empty_dirs(created)
             raise _write_error("write a dataset to", path, exc) from exc
         os.close(fd)
         _unlink_quietly(probe)
+    return created
+
+
+def _remove_empty_dirs(paths: list[Path]) -> None:
+    """Remove each of ``paths`` that is an empty directory (a failed job's own, deepest first).
+
+    ``os.rmdir`` refuses a directory that holds anything, so a shard already
+    written (kept for the resume) is never lost.
+    """
+    for path in paths:
+        try:
+            os.rmdir(path)
+        except OSError:
+            pass
 
 
 def _versions() -> dict[str, str]:

@@ -241,6 +241,14 @@ def _check_out_dir(root: Path, fingerprint: str) -> None:
                 f"model {str(other.get('model_sha256'))[:12]}); "
                 "rerun with the same suite and model to resume it, or choose another --out"
             )
+
+
+def _open_out_dir(root: Path, state: dict[str, Any]) -> None:
+    """Create the output directory, check it is writable and mark the evaluation running.
+
+    Called only once the flights can start (their executor is reachable), so a
+    job that cannot start leaves no folders behind.
+    """
     try:
         (root / "runs").mkdir(parents=True, exist_ok=True)
         fd, probe = tempfile.mkstemp(prefix=".write-probe.", dir=root)
@@ -250,6 +258,7 @@ def _check_out_dir(root: Path, fingerprint: str) -> None:
         raise EvaluationError(
             f"--out: cannot write to {str(root)!r}: {exc.strerror or exc}"
         ) from None
+    _write_json(root / "evaluation.json", state)
 
 
 def _part_path(root: Path, task: dict[str, Any]) -> Path:
@@ -330,8 +339,11 @@ def evaluate(
     rows, todo = _pending(root, suite, tasks, model_dir)
     retried = deaths = 0
     if todo:
-        retried, deaths = _fly_all(root, suite, todo, rows, executor=executor, workers=workers,
-                                   scheduler=scheduler, progress=progress, retries=retries)
+        retried, deaths = _fly_all(root, suite, todo, rows, state, executor=executor,
+                                   workers=workers, scheduler=scheduler, progress=progress,
+                                   retries=retries)
+    else:
+        _open_out_dir(root, state)
     checks = _write_results(root, suite, [rows[t["id"]] for t in tasks], seeding, figures)
     elapsed = time.perf_counter() - t0
     state.update(status="complete", flights=len(tasks), flown=len(todo),
@@ -373,7 +385,10 @@ def _load_model(
 def _start_state(
     root: Path, suite: Suite, model_dir: Path | None, model_sha: str | None, seeding: str
 ) -> dict[str, Any]:
-    """Check the output directory against this configuration and mark the evaluation running."""
+    """Check the output directory against this configuration; return the running state.
+
+    Nothing is written: :func:`_open_out_dir` does, once the flights can start.
+    """
     import gdbn
 
     config = {
@@ -392,7 +407,6 @@ def _start_state(
         "seeding": seeding,
         "status": "running",
     }
-    _write_json(root / "evaluation.json", state)
     return state
 
 
@@ -424,11 +438,16 @@ def _pending(
 
 
 def _fly_all(
-    root: Path, suite: Suite, todo: list[dict[str, Any]], rows: dict[str, dict[str, Any]], *,
+    root: Path, suite: Suite, todo: list[dict[str, Any]], rows: dict[str, dict[str, Any]],
+    state: dict[str, Any], *,
     executor: Executor | Callable[[], Executor] | None, workers: int | None,
     scheduler: str | None, progress: bool | None, retries: int,
 ) -> tuple[int, int]:
-    """Fly ``todo``, writing each row as it lands (into ``rows`` too); return (retried, deaths)."""
+    """Fly ``todo``, writing each row as it lands (into ``rows`` too); return (retried, deaths).
+
+    The output directory is opened (with ``state``) once the executor is
+    reachable: a Dask client connects first.
+    """
     from gdbn.executors import ExecutorFactory, run_tasks
 
     def on_result(tid: int, result: dict[str, Any]) -> None:
@@ -444,6 +463,10 @@ def _fly_all(
     if own:
         executor = ExecutorFactory(workers, scheduler, preload=("gdbn.inference.evaluation",))
     try:
+        if own:
+            # connects to the Dask scheduler (ConnectionError if unreachable)
+            executor.max_workers  # noqa: B018
+        _open_out_dir(root, state)
         report = run_tasks(executor, _fly_task, todo, desc=f"evaluate {suite.name}",
                            unit="flight", progress=progress, retries=retries,
                            on_result=on_result)
