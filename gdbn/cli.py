@@ -24,8 +24,12 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    # Help texts are plain text, never rich markup: markup would eat "[dask]".
+    rich_markup_mode=None,
 )
-scenario_app = typer.Typer(help="Create and validate scenario files.", no_args_is_help=True)
+scenario_app = typer.Typer(
+    help="Create and validate scenario files.", no_args_is_help=True, rich_markup_mode=None
+)
 app.add_typer(scenario_app, name="scenario")
 
 EXIT_USAGE = 2
@@ -33,6 +37,10 @@ EXIT_USAGE = 2
 MAX_SEED = 2**63 - 1
 # Flights seed NumPy's legacy 32-bit generator (through pyro) with seed + plan count.
 MAX_FLIGHT_SEED = 2**31 - 1
+# Shared by the batch jobs; unset, a bar is drawn only when stderr is a terminal.
+PROGRESS_OPTION = typer.Option(
+    "--progress/--no-progress", help="Progress bar on stderr (default: on a terminal)."
+)
 
 
 def fail(message: str) -> None:
@@ -126,12 +134,37 @@ def _batch_job_errors(out: Path, scheduler: str | None) -> Iterator[None]:
     except ImportError as exc:
         fail(f"--scheduler: {exc}")
     except ConnectionError as exc:
-        fail(f"--scheduler: cannot reach the Dask scheduler at {scheduler!r}: {exc}")
+        # the executor's message already names the address
+        fail(f"--scheduler: {exc}")
     except TaskFailed as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(1) from None
     except OSError as exc:
         fail(f"--out: cannot write to {str(out)!r}: {exc.strerror or exc}")
+
+
+@contextlib.contextmanager
+def _stage_progress(progress: bool | None, stages: int) -> Iterator:
+    """Yield a ``say(message)`` callback announcing each of ``stages`` stages, on stderr.
+
+    With a bar (``progress``, or None and stderr a terminal) each message
+    closes the stage before it; without one each message is printed.
+    """
+    if progress is None:
+        progress = sys.stderr.isatty()
+    if not progress:
+        yield lambda message: typer.echo(f"  {message}", err=True)
+        return
+    from tqdm.auto import tqdm
+
+    with tqdm(total=stages, desc="train", unit="stage", file=sys.stderr) as bar:
+        def say(message: str) -> None:
+            if bar.postfix:  # a stage was running: it is done
+                bar.update(1)
+            bar.set_postfix_str(message)
+
+        yield say
+        bar.update(stages - bar.n)
 
 
 @app.command("generate")
@@ -148,6 +181,7 @@ def generate(
     scheduler: Annotated[
         str | None, typer.Option(help="Dask scheduler address (needs the [dask] extra).")
     ] = None,
+    progress: Annotated[bool | None, PROGRESS_OPTION] = None,
 ) -> None:
     """Generate demonstration datasets D0/D1 (both hypotheses per mission)."""
     if missions < 1:
@@ -175,6 +209,7 @@ def generate(
                 shard_size=shard_size,
                 workers=workers,
                 scheduler=scheduler,
+                progress=progress,
             )
         except (DatasetError, ValueError, DatasetWriteError) as exc:
             fail(str(exc))
@@ -187,6 +222,7 @@ def train(
     data: Annotated[Path, typer.Option(help="Dataset directory written by `gdbn generate`.")],
     out: Annotated[Path, typer.Option(help="Model bundle directory to write.")],
     seed: Annotated[int, typer.Option(help="Seed of every dictionary (>= 0).")] = 0,
+    progress: Annotated[bool | None, PROGRESS_OPTION] = None,
 ) -> None:
     """Fit the world model (Dictionaries 1-3) and write a model bundle."""
     _check_seed(seed)
@@ -210,14 +246,14 @@ def train(
         fail(f"--data: manifest.json in {str(data)!r} is nested too deep")
 
     from gdbn.bundle import BundleError
-    from gdbn.models.world import WorldModel
+    from gdbn.models.world import DICTIONARIES, WorldModel
 
     t0 = time.perf_counter()
     try:
-        model = WorldModel.fit(
-            data, random_state=seed, progress=lambda m: typer.echo(f"  {m}", err=True)
-        )
-        path = model.save(out)
+        with _stage_progress(progress, len(DICTIONARIES) + 1) as say:
+            model = WorldModel.fit(data, random_state=seed, progress=say)
+            say("writing the model bundle")
+            path = model.save(out)
     except DatasetError as exc:
         fail(f"--data: {exc}")
     except BundleError as exc:
@@ -382,9 +418,7 @@ def evaluate(
     scheduler: Annotated[
         str | None, typer.Option(help="Dask scheduler address (needs the [dask] extra).")
     ] = None,
-    progress: Annotated[
-        bool | None, typer.Option("--progress/--no-progress", help="Progress bar.")
-    ] = None,
+    progress: Annotated[bool | None, PROGRESS_OPTION] = None,
 ) -> None:
     """Fly an evaluation suite (expert, bai, Q-learning) and write results, summary, figures."""
     _check_job_options(workers, scheduler, out)

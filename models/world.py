@@ -27,10 +27,12 @@ import torch
 
 from gdbn.bundle import BundleError, read_bundle, sha256_file, write_bundle
 
-__all__ = ["WORLD_MODEL_KIND", "WorldModel"]
+__all__ = ["DICTIONARIES", "WORLD_MODEL_KIND", "WorldModel"]
 
 WORLD_MODEL_KIND = "gdbn-world-model"
-_PARTS = ("plan", "motion", "signal")
+# The dictionaries :meth:`WorldModel.fit` fits, in order (one progress stage each).
+DICTIONARIES = ("plan", "motion", "signal")
+_PARTS = DICTIONARIES
 
 
 def _classes() -> dict[str, type]:

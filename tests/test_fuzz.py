@@ -648,7 +648,9 @@ def test_generate_bad_arguments(data):
         event(what)
         if what == "option":
             extra, names = data.draw(
-                bad_option(GENERATE_INTS, set(GENERATE_INTS) | {"--out", "--scheduler"})
+                bad_option(
+                    GENERATE_INTS, set(GENERATE_INTS) | {"--out", "--scheduler", "--progress"}
+                )
             )
             args += extra
         elif what == "missing":
@@ -737,7 +739,10 @@ def test_train_bad_arguments(data):
         event(what)
         if what == "seed":
             extra, names = data.draw(
-                bad_option({"--seed": (0, MAX_SEED, ("--seed",))}, {"--seed", "--data", "--out"})
+                bad_option(
+                    {"--seed": (0, MAX_SEED, ("--seed",))},
+                    {"--seed", "--data", "--out", "--progress"},
+                )
             )
             args += extra
         elif what == "missing":
