@@ -243,12 +243,23 @@ def _check_out_dir(root: Path, fingerprint: str) -> None:
             )
 
 
-def _open_out_dir(root: Path, state: dict[str, Any]) -> None:
+def _open_out_dir(root: Path, state: dict[str, Any]) -> list[Path]:
     """Create the output directory, check it is writable and mark the evaluation running.
 
     Called only once the flights can start (their executor is reachable), so a
     job that cannot start leaves no folders behind.
+
+    Returns
+    -------
+    list of Path
+        What this call created (the state file, ``runs/``, ``root`` and its
+        missing ancestors), deepest first, for :func:`_remove_created`.
     """
+    created = [p for p in (root / "evaluation.json", root / "runs") if not p.exists()]
+    ancestor = root
+    while not ancestor.exists():  # ends at "." or "/", which exist
+        created.append(ancestor)
+        ancestor = ancestor.parent
     try:
         (root / "runs").mkdir(parents=True, exist_ok=True)
         fd, probe = tempfile.mkstemp(prefix=".write-probe.", dir=root)
@@ -259,6 +270,20 @@ def _open_out_dir(root: Path, state: dict[str, Any]) -> None:
             f"--out: cannot write to {str(root)!r}: {exc.strerror or exc}"
         ) from None
     _write_json(root / "evaluation.json", state)
+    return created
+
+
+def _remove_created(created: list[Path]) -> None:
+    """Remove what :func:`_open_out_dir` created, for a job that failed before any flight landed.
+
+    Directories go only if empty (``os.rmdir`` refuses otherwise), so nothing
+    that existed before, and no flight written since, is lost.
+    """
+    for path in created:
+        try:
+            path.rmdir() if path.is_dir() else path.unlink()
+        except OSError:
+            pass
 
 
 def _part_path(root: Path, task: dict[str, Any]) -> Path:
@@ -458,18 +483,25 @@ def _fly_all(
         path.parent.mkdir(parents=True, exist_ok=True)
         _write_json(path, result["row"])
         rows[task["id"]] = result["row"]
+        landed.append(tid)
 
     own = executor is None
     if own:
         executor = ExecutorFactory(workers, scheduler, preload=("gdbn.inference.evaluation",))
+    created: list[Path] = []
+    landed: list[int] = []
     try:
         if own:
             # connects to the Dask scheduler (ConnectionError if unreachable)
             executor.max_workers  # noqa: B018
-        _open_out_dir(root, state)
+        created = _open_out_dir(root, state)
         report = run_tasks(executor, _fly_task, todo, desc=f"evaluate {suite.name}",
                            unit="flight", progress=progress, retries=retries,
                            on_result=on_result)
+    except BaseException:
+        if not landed:  # nothing to resume: leave --out as it was
+            _remove_created(created)
+        raise
     finally:
         if own:
             executor.close()

@@ -138,3 +138,24 @@ def test_a_failed_generate_keeps_the_shards_it_wrote(tmp_path):
     (root / "steps" / "part-00000.parquet").write_bytes(b"x")
     _remove_empty_dirs(created)
     assert _tree(tmp_path) == ["a", "a/b", "a/b/steps", "a/b/steps/part-00000.parquet"]
+
+
+@pytest.mark.parametrize("existed", [False, True])
+def test_an_evaluation_that_fails_before_any_flight_leaves_out_as_it_was(tmp_path, existed):
+    from gdbn.inference.evaluation import evaluate
+
+    suite = tmp_path / "suite.toml"
+    suite.write_text('schema = 1\nname = "s"\npolicies = ["expert"]\n'
+                     '[[points]]\nname = "a"\nregions = 3\njammers = 1\n')
+    out = tmp_path / "deep" / "out"
+    if existed:
+        out.mkdir(parents=True)
+        (out / "notes.txt").write_text("mine")
+    before = _tree(tmp_path)
+
+    def no_cluster():
+        raise ConnectionError("no cluster here")
+
+    with pytest.raises(ConnectionError, match="no cluster here"):
+        evaluate(suite, out, executor=no_cluster, progress=False, figures=False)
+    assert _tree(tmp_path) == before
