@@ -7,7 +7,10 @@ unreachable exits 2 naming --scheduler and leaves --out as it was.
 """
 
 import json
+import os
 import re
+import subprocess
+import sys
 
 import click
 import pytest
@@ -84,14 +87,16 @@ def test_generate_and_train_draw_their_bars_on_stderr_only(tmp_path):
     assert quiet.exit_code == 0 and "generate:" not in quiet.stderr
 
 
-@pytest.fixture
-def short_connect_timeout():
-    """Give up on a closed port within a second (Dask's default retries for 30 s)."""
-    import dask.config
+def _cli(*args):
+    """Run `gdbn` in a child process that gives up on a closed port within a second.
 
+    In a child, so this session never starts Dask's client threads (they made
+    later process-pool tests flaky); Dask's default connect timeout is 30 s.
+    """
     pytest.importorskip("distributed")
-    with dask.config.set({"distributed.comm.timeouts.connect": "1s"}):
-        yield
+    env = {**os.environ, "DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT": "1s"}
+    return subprocess.run([sys.executable, "-m", "gdbn.cli", *map(str, args)], env=env,
+                          capture_output=True, text=True, timeout=120)
 
 
 def _tree(root):
@@ -100,31 +105,30 @@ def _tree(root):
 
 @pytest.mark.timeout(60)
 @pytest.mark.parametrize("existed", [False, True])
-def test_unreachable_scheduler_leaves_no_generate_folders(tmp_path, short_connect_timeout, existed):
+def test_unreachable_scheduler_leaves_no_generate_folders(tmp_path, existed):
     out = tmp_path / "deep" / "data"
     if existed:
         out.mkdir(parents=True)
         (out / "notes.txt").write_text("mine")
     before = _tree(tmp_path)
-    r = runner.invoke(app, ["generate", "--missions", "1", "--out", str(out),
-                            "--scheduler", UNREACHABLE])
-    assert r.exit_code == 2, r.output
+    r = _cli("generate", "--missions", 1, "--out", out, "--scheduler", UNREACHABLE)
+    assert r.returncode == 2, r.stderr
     assert "--scheduler" in r.stderr and "127.0.0.1:1" in r.stderr
-    assert "Traceback" not in r.output
+    assert "Traceback" not in r.stderr
     assert _tree(tmp_path) == before
     assert out.exists() == existed
 
 
 @pytest.mark.timeout(60)
-def test_unreachable_scheduler_leaves_no_evaluate_folders(tmp_path, short_connect_timeout):
+def test_unreachable_scheduler_leaves_no_evaluate_folders(tmp_path):
     suite = tmp_path / "suite.toml"
     suite.write_text('schema = 1\nname = "s"\npolicies = ["expert"]\n'
                      '[[points]]\nname = "a"\nregions = 3\njammers = 1\n')
     before = _tree(tmp_path)
-    r = invoke("evaluate", "--suite", suite, "--out", tmp_path / "out", "--no-progress",
-               "--scheduler", UNREACHABLE)
-    assert r.exit_code == 2, r.output
-    assert "--scheduler" in r.stderr and "Traceback" not in r.output
+    r = _cli("evaluate", "--suite", suite, "--out", tmp_path / "out", "--no-progress",
+             "--scheduler", UNREACHABLE)
+    assert r.returncode == 2, r.stderr
+    assert "--scheduler" in r.stderr and "Traceback" not in r.stderr
     assert _tree(tmp_path) == before
 
 
