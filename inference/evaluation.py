@@ -241,6 +241,25 @@ def _check_out_dir(root: Path, fingerprint: str) -> None:
                 f"model {str(other.get('model_sha256'))[:12]}); "
                 "rerun with the same suite and model to resume it, or choose another --out"
             )
+
+
+def _open_out_dir(root: Path, state: dict[str, Any]) -> list[Path]:
+    """Create the output directory, check it is writable and mark the evaluation running.
+
+    Called only once the flights can start (their executor is reachable), so a
+    job that cannot start leaves no folders behind.
+
+    Returns
+    -------
+    list of Path
+        What this call created (the state file, ``runs/``, ``root`` and its
+        missing ancestors), deepest first, for :func:`_remove_created`.
+    """
+    created = [p for p in (root / "evaluation.json", root / "runs") if not p.exists()]
+    ancestor = root
+    while not ancestor.exists():  # ends at "." or "/", which exist
+        created.append(ancestor)
+        ancestor = ancestor.parent
     try:
         (root / "runs").mkdir(parents=True, exist_ok=True)
         fd, probe = tempfile.mkstemp(prefix=".write-probe.", dir=root)
@@ -250,6 +269,21 @@ def _check_out_dir(root: Path, fingerprint: str) -> None:
         raise EvaluationError(
             f"--out: cannot write to {str(root)!r}: {exc.strerror or exc}"
         ) from None
+    _write_json(root / "evaluation.json", state)
+    return created
+
+
+def _remove_created(created: list[Path]) -> None:
+    """Remove what :func:`_open_out_dir` created, for a job that failed before any flight landed.
+
+    Directories go only if empty (``os.rmdir`` refuses otherwise), so nothing
+    that existed before, and no flight written since, is lost.
+    """
+    for path in created:
+        try:
+            path.rmdir() if path.is_dir() else path.unlink()
+        except OSError:
+            pass
 
 
 def _part_path(root: Path, task: dict[str, Any]) -> Path:
@@ -330,8 +364,11 @@ def evaluate(
     rows, todo = _pending(root, suite, tasks, model_dir)
     retried = deaths = 0
     if todo:
-        retried, deaths = _fly_all(root, suite, todo, rows, executor=executor, workers=workers,
-                                   scheduler=scheduler, progress=progress, retries=retries)
+        retried, deaths = _fly_all(root, suite, todo, rows, state, executor=executor,
+                                   workers=workers, scheduler=scheduler, progress=progress,
+                                   retries=retries)
+    else:
+        _open_out_dir(root, state)
     checks = _write_results(root, suite, [rows[t["id"]] for t in tasks], seeding, figures)
     elapsed = time.perf_counter() - t0
     state.update(status="complete", flights=len(tasks), flown=len(todo),
@@ -373,7 +410,10 @@ def _load_model(
 def _start_state(
     root: Path, suite: Suite, model_dir: Path | None, model_sha: str | None, seeding: str
 ) -> dict[str, Any]:
-    """Check the output directory against this configuration and mark the evaluation running."""
+    """Check the output directory against this configuration; return the running state.
+
+    Nothing is written: :func:`_open_out_dir` does, once the flights can start.
+    """
     import gdbn
 
     config = {
@@ -392,7 +432,6 @@ def _start_state(
         "seeding": seeding,
         "status": "running",
     }
-    _write_json(root / "evaluation.json", state)
     return state
 
 
@@ -424,11 +463,16 @@ def _pending(
 
 
 def _fly_all(
-    root: Path, suite: Suite, todo: list[dict[str, Any]], rows: dict[str, dict[str, Any]], *,
+    root: Path, suite: Suite, todo: list[dict[str, Any]], rows: dict[str, dict[str, Any]],
+    state: dict[str, Any], *,
     executor: Executor | Callable[[], Executor] | None, workers: int | None,
     scheduler: str | None, progress: bool | None, retries: int,
 ) -> tuple[int, int]:
-    """Fly ``todo``, writing each row as it lands (into ``rows`` too); return (retried, deaths)."""
+    """Fly ``todo``, writing each row as it lands (into ``rows`` too); return (retried, deaths).
+
+    The output directory is opened (with ``state``) once the executor is
+    reachable: a Dask client connects first.
+    """
     from gdbn.executors import ExecutorFactory, run_tasks
 
     def on_result(tid: int, result: dict[str, Any]) -> None:
@@ -439,14 +483,25 @@ def _fly_all(
         path.parent.mkdir(parents=True, exist_ok=True)
         _write_json(path, result["row"])
         rows[task["id"]] = result["row"]
+        landed.append(tid)
 
     own = executor is None
     if own:
         executor = ExecutorFactory(workers, scheduler, preload=("gdbn.inference.evaluation",))
+    created: list[Path] = []
+    landed: list[int] = []
     try:
+        if own:
+            # connects to the Dask scheduler (ConnectionError if unreachable)
+            executor.max_workers  # noqa: B018
+        created = _open_out_dir(root, state)
         report = run_tasks(executor, _fly_task, todo, desc=f"evaluate {suite.name}",
                            unit="flight", progress=progress, retries=retries,
                            on_result=on_result)
+    except BaseException:
+        if not landed:  # nothing to resume: leave --out as it was
+            _remove_created(created)
+        raise
     finally:
         if own:
             executor.close()
