@@ -130,8 +130,6 @@ class SignalDictionary(SignalJammerGDBN):
         self.max_nominal_letters = max_nominal_letters
         self.max_jammed_letters = max_jammed_letters
         self.max_transition_letters = max_transition_letters
-        self.vocabulary_params = vocabulary_params
-        self.concentration = concentration
         self.jammer_concentration = jammer_concentration
         self.max_vocabulary_samples = max_vocabulary_samples
         self.sinr_noise_db = sinr_noise_db
@@ -140,8 +138,6 @@ class SignalDictionary(SignalJammerGDBN):
         self.calibration_fraction = calibration_fraction
         self.max_calibration_missions = max_calibration_missions
         self.diagnostic_power = diagnostic_power
-        self.reg_covar = reg_covar
-        self.random_state = random_state
 
     # ------------------------------------------------------------- fitting
 
