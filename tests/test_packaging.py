@@ -37,7 +37,7 @@ def test_subpackages_import_as_gdbn_namespaces():
 
 
 def test_core_never_imports_the_uav_domain():
-    # Layering of DESIGN.md: gdbn core <- datasets <- models <- inference <- cli.
+    # Layering of docs/design.md: gdbn core <- datasets <- models <- inference <- cli.
     allowed = {
         "gdbn": set(),
         "datasets": {"datasets"},
@@ -49,8 +49,8 @@ def test_core_never_imports_the_uav_domain():
     pattern = re.compile(r"^\s*(?:from|import)\s+gdbn\.(datasets|models|inference)\b", re.M)
     for layer, ok in allowed.items():
         for path in (ROOT / layer).rglob("*.py"):
-            if layer == "gdbn" and path.name == "cli.py":
-                continue
+            if layer == "gdbn" and "cli" in path.relative_to(ROOT / layer).parts:
+                continue  # the command line (gdbn/cli/) sees every layer
             for hit in pattern.findall(path.read_text()):
                 assert hit in ok, f"{path.relative_to(ROOT)} imports gdbn.{hit}"
 
