@@ -208,6 +208,15 @@ def _read_manifest(root: Path) -> dict[str, Any]:
     return manifest
 
 
+def _hypothesis_filter(hypothesis: int | None) -> list | None:
+    """Return the Parquet row filter keeping one hypothesis's steps (None: every row)."""
+    if hypothesis is None:
+        return None
+    if hypothesis not in (0, 1) or isinstance(hypothesis, bool):
+        raise ValueError(f"hypothesis must be 0, 1 or None; got {hypothesis!r}")
+    return [("hypothesis", "=", int(hypothesis))]
+
+
 class Dataset:
     """A demonstration dataset on disk (read-only view).
 
@@ -313,6 +322,41 @@ class Dataset:
         ]
         return pa.concat_tables(parts)
 
+    def read_shard(
+        self,
+        table: str,
+        index: int,
+        columns: Sequence[str] | None = None,
+        *,
+        hypothesis: int | None = None,
+    ) -> pa.Table:
+        """Read one shard of one table: what streaming fits hold in memory at a time.
+
+        Parameters
+        ----------
+        table : {"missions", "steps"}
+        index : int
+            Shard number, ``0 <= index < n_shards`` (shards are in mission order).
+        columns : sequence of str, optional
+            Columns to read (default all).
+        hypothesis : {0, 1} or None
+            For ``steps``: keep only the rows of H0 or H1.
+
+        Returns
+        -------
+        pyarrow.Table
+        """
+        if table not in TABLES:
+            raise ValueError(f"table must be one of {TABLES}; got {table!r}")
+        if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or not (
+            0 <= int(index) < self.n_shards
+        ):
+            raise ValueError(f"index must be an integer in [0, {self.n_shards}); got {index!r}")
+        filters = _hypothesis_filter(hypothesis) if table == "steps" else None
+        entry = self.manifest["shards"][int(index)][table]
+        return self._read(table, entry, columns=list(columns) if columns else None,
+                          filters=filters)
+
     def missions(self, columns: Sequence[str] | None = None, *, as_pandas: bool = False):
         """Read the ``missions`` table: one row per mission, both hypotheses' summaries.
 
@@ -352,12 +396,7 @@ class Dataset:
         -------
         pyarrow.Table or pandas.DataFrame of (sum of T_h) rows
         """
-        filters = None
-        if hypothesis is not None:
-            if hypothesis not in (0, 1) or isinstance(hypothesis, bool):
-                raise ValueError(f"hypothesis must be 0, 1 or None; got {hypothesis!r}")
-            filters = [("hypothesis", "=", int(hypothesis))]
-        out = self._tables("steps", columns, filters)
+        out = self._tables("steps", columns, _hypothesis_filter(hypothesis))
         return out.to_pandas() if as_pandas else out
 
     def iter_missions(
