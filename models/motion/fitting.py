@@ -21,16 +21,9 @@ import torch
 from gdbn._checks import check_scalar
 from gdbn.models.motion.candidates import _check_scales
 from gdbn.models.motion.geometry import _F64
-from gdbn.models.motion.legs import (
-    _FEATURE_SCALE,
-    _leg_velocities,
-    _LegScan,
-    _scan_legs,
-    _uav_sampling,
-    _Word,
-    _word_of_leg,
-)
+from gdbn.models.motion.legs import _FEATURE_SCALE, _leg_velocities, _Word
 from gdbn.models.motion.letters import MotionLetters
+from gdbn.models.motion.scan import LegSummary, ShardMap, fetch_words, scan_legs, word_grid
 
 __all__ = ["FittingMixin"]
 
@@ -60,7 +53,9 @@ class FittingMixin:
         check_scalar(self.random_state, "random_state", numbers.Integral, low=0)
         _check_scales(self.scales)
 
-    def fit_dataset(self, dataset: Any, mission_ids: Any = None) -> FittingMixin:
+    def fit_dataset(
+        self, dataset: Any, mission_ids: Any = None, *, shard_map: ShardMap | None = None
+    ) -> FittingMixin:
         """Learn letters, words and tokens from a dataset's H1 (evasive) flights.
 
         Parameters
@@ -68,6 +63,10 @@ class FittingMixin:
         dataset : gdbn.datasets.storage.Dataset
         mission_ids : iterable of int, optional
             Train on these missions only.
+        shard_map : callable, optional
+            ``shard_map(fn, tasks) -> list`` running the per-shard passes
+            (:mod:`gdbn.models.motion.scan`) in task order; default in this
+            process. The fit is the same for any shard map.
 
         Returns
         -------
@@ -76,45 +75,38 @@ class FittingMixin:
 
         Notes
         -----
-        Only H1 rows are read: the H0 legs are all straight, and the straight
-        H1 legs are the same nominal word. Words come from single-jammer
-        evasive legs; a multi-jammer leg counts for its token but is not a
-        word (its profile around one jammer is shaped by another).
+        Only H1 rows are read, one shard at a time (docs/design.md, "Scale"):
+        the H0 legs are all straight, and the straight H1 legs are the same
+        nominal word. Words come from single-jammer evasive legs; a
+        multi-jammer leg counts for its token but is not a word (its profile
+        around one jammer is shaped by another). A first pass keeps compact
+        per-leg summaries; the words the fit uses are rebuilt by a second.
         """
         self._validate_params()
-        speed, step_m = _uav_sampling(dataset)
-        scan = _scan_legs(dataset, mission_ids)
-        grid = np.round(
-            np.arange(-self.window, self.window + 0.5 * self.grid_step, self.grid_step), 12
-        )
-        words: list[_Word] = []
-        first_type: list[tuple[float, float]] = []
-        n_multi = n_nonmono = 0
-        for leg in scan.evasive:
-            first_type.append((float(leg.radius_m[0]), float(leg.power_w[0])))
-            if len(leg.jammers) > 1:
-                n_multi += 1
-                continue
-            word = _word_of_leg(leg, grid, float(self.window))
-            if word is None:
-                n_nonmono += 1
-                continue
-            words.append(word)
-        if not words:
+        scan = scan_legs(dataset, mission_ids, self.window, self.grid_step, shard_map)
+        speed, step_m = scan.speed_mps, scan.step_m
+        grid = word_grid(self.window, self.grid_step)
+        n_words = len(scan.word_key)
+        if not n_words:
             raise ValueError(
                 "dataset: no single-jammer evasive leg in the H1 flights of the selected "
-                f"missions (evasive legs: {len(scan.evasive)}); Dictionary 2 needs at least one"
+                f"missions (evasive legs: {len(scan.leg_type)}); Dictionary 2 needs at least one"
             )
-        keys = sorted(set(first_type))
+        keys = sorted(set(scan.leg_type))
         tokens = [(0.0, 0.0)] + keys
         counts = np.zeros(len(tokens))
-        counts[0] = scan.n_nominal
-        for key in first_type:
+        counts[0] = len(scan.nominal_lengths)
+        for key in scan.leg_type:
             counts[1 + keys.index(key)] += 1
 
         rng = np.random.default_rng(self.random_state)
-        self._fit_letters(scan, words, speed, step_m, rng)
-        self._fit_words(words, tokens, grid, speed)
+        picked = _letter_words(
+            rng.permutation(n_words), scan.word_points - 1, int(self.max_training_letters)
+        )
+        chosen = self._choose_words(scan, tokens)
+        words = fetch_words(scan, picked + [i for _, i, _ in chosen], shard_map)
+        self._fit_letters(scan.nominal_lengths, [words[i] for i in picked], speed, step_m, rng)
+        self._fit_words(chosen, words, tokens, grid, speed)
         self.tokens_ = torch.as_tensor(np.array(tokens), dtype=_F64)
         self.token_counts_ = torch.as_tensor(counts, dtype=_F64)
         self.token_probs_ = self.token_counts_ / self.token_counts_.sum()
@@ -123,19 +115,19 @@ class FittingMixin:
         self.step_m_ = float(step_m)
         self.step_duration_s_ = float(step_m / speed)
         self.n_legs_ = {
-            "evasive": len(scan.evasive),
-            "single_jammer": len(scan.evasive) - n_multi,
-            "multi_jammer": n_multi,
-            "non_monotone": n_nonmono,
-            "nominal": scan.n_nominal,
-            "words_from": len(words),
+            "evasive": len(scan.leg_type),
+            "single_jammer": len(scan.leg_type) - scan.n_multi,
+            "multi_jammer": scan.n_multi,
+            "non_monotone": scan.n_nonmono,
+            "nominal": len(scan.nominal_lengths),
+            "words_from": n_words,
         }
         self._bind_levels()
         return self
 
     def _fit_letters(
         self,
-        scan: _LegScan,
+        nominal_lengths: np.ndarray,
         words: list[_Word],
         speed: float,
         step_m: float,
@@ -143,24 +135,18 @@ class FittingMixin:
     ) -> None:
         # The problem is symmetric about the leg and words are executed in
         # both orientations, so the vocabulary learns every word mirrored too.
+        # ``words`` are the ones :func:`_letter_words` picked, in its order.
         seqs: list[np.ndarray] = []
         fulls: list[np.ndarray] = []
-        budget = int(self.max_training_letters)
-        order = rng.permutation(len(words))
-        for i in order:
-            v, full = _leg_velocities(words[i].letters_xy, speed)
-            if len(v) < 2:
-                continue
-            if 2 * len(v) > budget and seqs:
-                break
+        for word in words:
+            v, full = _leg_velocities(word.letters_xy, speed)
             mirrored = v * np.array([1.0, -1.0])
             seqs += [v, mirrored]
             fulls += [full, full]
-            budget -= 2 * len(v)
         # A few nominal words, so that straight flight is a letter of its own
         # without dominating the vocabulary (every nominal letter is equal).
-        n_nom = min(len(scan.nominal_lengths), max(1, len(seqs) // 20))
-        for length in scan.nominal_lengths[rng.permutation(len(scan.nominal_lengths))[:n_nom]]:
+        n_nom = min(len(nominal_lengths), max(1, len(seqs) // 20))
+        for length in nominal_lengths[rng.permutation(len(nominal_lengths))[:n_nom]]:
             length = int(min(max(length, 2), 200))
             seqs.append(np.tile([speed, 0.0], (length, 1)))
             fulls.append(np.ones(length, dtype=bool))
@@ -188,25 +174,20 @@ class FittingMixin:
             0.5 * (cov + cov.T) + max(float(self.reg_covar), 1e-8) * np.eye(2), dtype=_F64
         )
 
-    def _fit_words(
-        self,
-        words: list[_Word],
-        tokens: list[tuple[float, float]],
-        grid: np.ndarray,
-        speed: float,
-    ) -> None:
-        vocab = self.letters_.vocabulary_
-        G = len(grid)
+    def _choose_words(
+        self, scan: LegSummary, tokens: list[tuple[float, float]]
+    ) -> list[tuple[int, int, float]]:
+        """Choose the representative words of every token: (token, word id, weight)."""
         chosen: list[tuple[int, int, float]] = []  # (token, word id, weight)
         by_token: dict[int, list[int]] = {}
-        for i, w in enumerate(words):
-            by_token.setdefault(tokens.index(w.token_key), []).append(i)
+        for i, key in enumerate(scan.word_key):
+            by_token.setdefault(tokens.index(key), []).append(i)
         for t in range(1, len(tokens)):
             ids = by_token.get(t)
             if not ids:
                 # A type met only on multi-jammer legs: borrow the nearest token's words.
                 ids = by_token[min(by_token, key=lambda s: _token_distance(tokens[s], tokens[t]))]
-            feats = np.stack([words[i].features for i in ids])
+            feats = scan.word_features[ids]
             q = np.clip(feats[:, 0], -1.2, 1.2)
             bins = np.floor((q + 1.2) / float(self.offset_bin)).astype(np.int64)
             for b in np.unique(bins):
@@ -219,6 +200,18 @@ class FittingMixin:
                 order = np.argsort(feats[bins == b][reps, 0], kind="stable")
                 for k in order:
                     chosen.append((t, int(members[reps[k]]), float(weight[k])))
+        return chosen
+
+    def _fit_words(
+        self,
+        chosen: list[tuple[int, int, float]],
+        words: dict[int, _Word],
+        tokens: list[tuple[float, float]],
+        grid: np.ndarray,
+        speed: float,
+    ) -> None:
+        vocab = self.letters_.vocabulary_
+        G = len(grid)
         W = 1 + len(chosen)
         letter_seqs = [np.zeros(0, dtype=np.int64)]
         heights = np.full((W, G), np.nan)
@@ -260,6 +253,25 @@ class FittingMixin:
         self.word_letters_ = torch.as_tensor(letters)
         self.word_lengths_ = torch.as_tensor(np.array([len(s) for s in letter_seqs]))
         self.word_start_ = torch.as_tensor(start, dtype=_F64)
+
+
+def _letter_words(order: np.ndarray, n_letters: np.ndarray, budget: int) -> list[int]:
+    """Words the velocity letters train on: in ``order``, while the letter budget lasts.
+
+    A word of ``n`` letters takes ``2 n`` of the budget (it is learnt mirrored
+    too); words of fewer than two letters are skipped; the first word is
+    always taken.
+    """
+    picked: list[int] = []
+    for i in order:
+        n = int(n_letters[i])
+        if n < 2:
+            continue
+        if 2 * n > budget and picked:
+            break
+        picked.append(int(i))
+        budget -= 2 * n
+    return picked
 
 
 def _token_distance(a: tuple[float, float], b: tuple[float, float]) -> float:

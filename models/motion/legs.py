@@ -108,69 +108,96 @@ class EvasiveLeg:
         return np.concatenate([v, np.zeros((len(v), 1))], -1)
 
 
-class _LegScan(NamedTuple):
-    evasive: list[EvasiveLeg]
-    n_nominal: int
-    nominal_lengths: np.ndarray  # number of flown steps of every nominal leg
+class _LegCuts(NamedTuple):
+    """Row ranges of the legs of a block of H1 steps (whole missions, in mission order)."""
+
+    cols: dict[str, np.ndarray]  # the _STEP_COLUMNS of the block
+    lo: np.ndarray  # (n_legs,) first row of each leg
+    hi: np.ndarray  # (n_legs,) one past its last row
+    first: np.ndarray  # (n_legs,) row of its start point (the previous leg's last row)
+    evasive: np.ndarray  # (n_legs,) bool, some leg_jammer >= 0
+
+    @property
+    def evasive_index(self) -> np.ndarray:
+        """Leg number of every evasive leg, shape (n_evasive,)."""
+        return np.flatnonzero(self.evasive)
+
+    @property
+    def nominal_lengths(self) -> np.ndarray:
+        """Number of flown steps of every nominal leg, int64 of shape (n_nominal,)."""
+        return (self.hi - self.first - 1)[~self.evasive].astype(np.int64)
 
 
-def _scan_legs(dataset: Any, mission_ids: Any = None) -> _LegScan:
-    table = dataset.steps(columns=list(_STEP_COLUMNS), hypothesis=1)
+def _read_h1(dataset: Any, index: int, wanted: np.ndarray | None) -> dict[str, np.ndarray]:
+    """Read the H1 step columns of one shard, restricted to the ``wanted`` missions."""
+    table = dataset.read_shard("steps", index, columns=list(_STEP_COLUMNS), hypothesis=1)
     cols = {c: table.column(c).to_numpy() for c in _STEP_COLUMNS}
-    mid = cols["mission_id"].astype(np.int64)
-    if mission_ids is not None:
-        wanted = np.unique(np.asarray(list(mission_ids), dtype=np.int64))
-        keep = np.isin(mid, wanted)
+    if wanted is not None:
+        keep = np.isin(cols["mission_id"].astype(np.int64), wanted)
         cols = {c: v[keep] for c, v in cols.items()}
-        mid = mid[keep]
+    return cols
+
+
+def _cut_legs(cols: dict[str, np.ndarray]) -> _LegCuts:
+    """Cut a block of H1 steps (whole missions, in order) into legs; a leg never spans missions."""
+    mid = cols["mission_id"].astype(np.int64)
     if mid.size == 0:
-        raise ValueError(
-            f"mission_ids: no H1 steps for the requested missions in {dataset!r}; got "
-            f"{None if mission_ids is None else len(np.atleast_1d(mission_ids))} ids"
-        )
-    leg = cols["leg"].astype(np.int64)
-    key = mid * 65536 + leg
+        empty = np.zeros(0, dtype=np.int64)
+        return _LegCuts(cols, empty, empty, empty, np.zeros(0, dtype=bool))
+    key = mid * 65536 + cols["leg"].astype(np.int64)
     cuts = np.flatnonzero(np.diff(key)) + 1
     lo = np.concatenate([[0], cuts])
     hi = np.concatenate([cuts, [len(key)]])
-    jam = cols["leg_jammer"].astype(np.int64)
-    evasive_leg = np.maximum.reduceat(jam, lo) >= 0
-    xy = np.stack([cols["x"], cols["y"]], axis=-1)
+    evasive = np.maximum.reduceat(cols["leg_jammer"].astype(np.int64), lo) >= 0
     # The start region of leg k > 0 is the arrival point of leg k - 1 (the
     # previous row of the same mission); leg 0 starts at its own first point.
     new_mission = np.concatenate([[True], mid[lo[1:]] != mid[lo[1:] - 1]])
     first = np.where(new_mission, lo, lo - 1)
-    nominal_steps = (hi - first - 1)[~evasive_leg]
-    out: list[EvasiveLeg] = []
-    for i in np.flatnonzero(evasive_leg):
-        s, e, f = int(lo[i]), int(hi[i]), int(first[i])
-        path = xy[f:e]
-        labels = jam[f:e].copy()
-        if f < s:
-            labels[0] = labels[1]
-        seen, order = np.unique(labels[labels >= 0], return_index=True)
-        jammers = tuple(int(j) for j in seen[np.argsort(order)])
-        u, nv, _ = _leg_frame(path[0], path[-1])
-        # Read each jammer's columns on this leg's own rows (the start point
-        # row belongs to the previous leg when f < s).
-        own = labels[s - f :]
-        rows = [s + int(np.flatnonzero(own == j)[0]) for j in jammers]
-        offset = np.array([[cols["jammer_dx_m"][r], cols["jammer_dy_m"][r]] for r in rows])
-        jxy = path[0] + offset[:, :1] * u + offset[:, 1:] * nv
-        out.append(
-            EvasiveLeg(
-                mission_id=int(mid[s]),
-                leg=int(leg[s]),
-                path_xy=path.copy(),
-                leg_jammer=labels,
-                jammers=jammers,
-                jammer_xy=jxy,
-                radius_m=np.array([cols["jammer_radius_m"][r] for r in rows]),
-                power_w=np.array([cols["jammer_power_w"][r] for r in rows]),
-                jammer_offset_m=offset,
-            )
-        )
-    return _LegScan(out, int((~evasive_leg).sum()), nominal_steps.astype(np.int64))
+    return _LegCuts(cols, lo, hi, first, evasive)
+
+
+def _leg_of_cut(cuts: _LegCuts, i: int) -> EvasiveLeg:
+    """Build the :class:`EvasiveLeg` of leg number ``i`` of a block."""
+    cols = cuts.cols
+    s, e, f = int(cuts.lo[i]), int(cuts.hi[i]), int(cuts.first[i])
+    path = np.stack([cols["x"][f:e], cols["y"][f:e]], axis=-1)
+    labels = cols["leg_jammer"][f:e].astype(np.int64)
+    if f < s:
+        labels[0] = labels[1]
+    seen, order = np.unique(labels[labels >= 0], return_index=True)
+    jammers = tuple(int(j) for j in seen[np.argsort(order)])
+    u, nv, _ = _leg_frame(path[0], path[-1])
+    # Read each jammer's columns on this leg's own rows (the start point
+    # row belongs to the previous leg when f < s).
+    own = labels[s - f :]
+    rows = [s + int(np.flatnonzero(own == j)[0]) for j in jammers]
+    offset = np.array([[cols["jammer_dx_m"][r], cols["jammer_dy_m"][r]] for r in rows])
+    jxy = path[0] + offset[:, :1] * u + offset[:, 1:] * nv
+    return EvasiveLeg(
+        mission_id=int(cols["mission_id"][s]),
+        leg=int(cols["leg"][s]),
+        path_xy=path,
+        leg_jammer=labels,
+        jammers=jammers,
+        jammer_xy=jxy,
+        radius_m=np.array([cols["jammer_radius_m"][r] for r in rows]),
+        power_w=np.array([cols["jammer_power_w"][r] for r in rows]),
+        jammer_offset_m=offset,
+    )
+
+
+def _wanted(mission_ids: Any) -> np.ndarray | None:
+    """Sorted unique int64 mission ids (None: every mission)."""
+    if mission_ids is None:
+        return None
+    return np.unique(np.asarray(list(mission_ids), dtype=np.int64))
+
+
+def _no_rows_error(dataset: Any, mission_ids: Any) -> ValueError:
+    return ValueError(
+        f"mission_ids: no H1 steps for the requested missions in {dataset!r}; got "
+        f"{None if mission_ids is None else len(np.atleast_1d(mission_ids))} ids"
+    )
 
 
 def evasive_legs(dataset: Any, mission_ids: Any = None) -> list[EvasiveLeg]:
@@ -187,7 +214,17 @@ def evasive_legs(dataset: Any, mission_ids: Any = None) -> list[EvasiveLeg]:
     list of EvasiveLeg
         In mission and leg order.
     """
-    return _scan_legs(dataset, mission_ids).evasive
+    wanted = _wanted(mission_ids)
+    out: list[EvasiveLeg] = []
+    n_rows = 0
+    # One shard in memory at a time (missions never span shards).
+    for index in range(dataset.n_shards):
+        cuts = _cut_legs(_read_h1(dataset, index, wanted))
+        n_rows += len(cuts.cols["mission_id"])
+        out += [_leg_of_cut(cuts, int(i)) for i in cuts.evasive_index]
+    if n_rows == 0:
+        raise _no_rows_error(dataset, mission_ids)
+    return out
 
 
 class _Word(NamedTuple):
@@ -255,13 +292,18 @@ def _leg_velocities(xy: np.ndarray, speed_mps: float) -> tuple[np.ndarray, np.nd
     return v, full
 
 
-def _uav_sampling(dataset: Any) -> tuple[float, float]:
-    """Read the demonstrations' UAV speed and step (the same in every mission)."""
-    table = dataset.missions(columns=["scenario_json"])
+def _uav_pairs(dataset: Any, index: int) -> set[tuple[float, float]]:
+    """Read the (speed_mps, step_m) pairs of one shard's missions."""
+    table = dataset.read_shard("missions", index, columns=["scenario_json"])
     pairs = set()
     for text in table.column("scenario_json").to_pylist():
         uav = json.loads(text).get("uav", {})
         pairs.add((float(uav.get("speed_mps", 10.0)), float(uav.get("step_m", 1.0))))
+    return pairs
+
+
+def _one_sampling(pairs: set[tuple[float, float]]) -> tuple[float, float]:
+    """Return the demonstrations' one UAV speed and step (the same in every mission)."""
     if len(pairs) != 1:
         raise ValueError(
             f"dataset: every mission must fly at one speed and step; got (speed_mps, step_m) "

@@ -176,20 +176,24 @@ class MotionDictionary(
         self.alpha = alpha
         self.max_training_letters = max_training_letters
 
-    def fit(self, dataset: Any, mission_ids: Any = None) -> MotionDictionary:
+    def fit(
+        self, dataset: Any, mission_ids: Any = None, *, shard_map: Any = None
+    ) -> MotionDictionary:
         """Learn the dictionary from a dataset's H1 flights (:meth:`fit_dataset`).
 
         Parameters
         ----------
         dataset : gdbn.datasets.storage.Dataset
         mission_ids : iterable of int, optional
+        shard_map : callable, optional
+            See :meth:`fit_dataset`.
 
         Returns
         -------
         MotionDictionary
             ``self``, fitted.
         """
-        return self.fit_dataset(dataset, mission_ids)
+        return self.fit_dataset(dataset, mission_ids, shard_map=shard_map)
 
     def _bind_levels(self) -> None:
         """Set the base GDBN's level attributes (on ``self`` only) from the fitted dictionary.

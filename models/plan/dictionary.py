@@ -173,24 +173,31 @@ class PlanDictionary(PlanModel, PlanScoring, PlanSelector, PlanState, PlanGDBN):
         check_scalar(self.temperature, "temperature", numbers.Real, low=0.0)
         check_scalar(self.random_state, "random_state", numbers.Integral, low=0)
 
-    def fit_dataset(self, dataset: Any, mission_ids: Any = None) -> PlanDictionary:
+    def fit_dataset(
+        self, dataset: Any, mission_ids: Any = None, *, shard_map: Any = None
+    ) -> PlanDictionary:
         """Fit on the expert's H0 orders of a demonstration dataset.
 
         Reads only the ``missions`` table's start, targets and ``h0_order``
-        columns.
+        columns, one shard at a time (:func:`~gdbn.models.plan.expert_plans`);
+        the fit then holds the plans only (docs/design.md, "Scale"), and is
+        the same for any shard map.
 
         Parameters
         ----------
         dataset : gdbn.datasets.storage.Dataset
         mission_ids : iterable of int, optional
             Training subset.
+        shard_map : callable, optional
+            ``shard_map(fn, tasks) -> list`` running the per-shard reads in
+            task order; default in this process.
 
         Returns
         -------
         PlanDictionary
             ``self``, fitted.
         """
-        plans = expert_plans(dataset, mission_ids)
+        plans = expert_plans(dataset, mission_ids, shard_map=shard_map)
         if not plans:
             raise ValueError("dataset: no mission with a flown order to fit the plan dictionary")
         return self.fit([p for p, _ in plans], [o for _, o in plans])
