@@ -20,6 +20,7 @@ SUITES = [
     "expert",
     "generate",
     "world_model",
+    "training",
     "plan_dictionary",
     "motion_dictionary",
     "signal_dictionary",
