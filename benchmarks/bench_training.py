@@ -217,8 +217,7 @@ def memory_checks(rss_mb: list[float]) -> dict[str, Any]:
     }
 
 
-def bundle_digest(bundle: Path) -> dict[str, str]:
-    """Return the sha256 of a bundle's arrays and of its manifest without :data:`VOLATILE`."""
+def _stable_manifest(bundle: Path) -> dict[str, Any]:
     manifest = json.loads((bundle / "manifest.json").read_text())
     for path in VOLATILE:
         node = manifest
@@ -226,9 +225,29 @@ def bundle_digest(bundle: Path) -> dict[str, str]:
             node = node.get(key, {}) if isinstance(node, dict) else {}
         if isinstance(node, dict):
             node.pop(path[-1], None)
-    text = json.dumps(manifest, sort_keys=True)
+    return manifest
+
+
+def bundle_digest(bundle: Path) -> dict[str, str]:
+    """Return the sha256 of a bundle's arrays and of its manifest without :data:`VOLATILE`."""
+    text = json.dumps(_stable_manifest(bundle), sort_keys=True)
     arrays = hashlib.sha256((bundle / "arrays.safetensors").read_bytes()).hexdigest()
     return {"arrays": arrays, "manifest": hashlib.sha256(text.encode()).hexdigest()}
+
+
+def _leaves(node: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(node, dict):
+        out: dict[str, Any] = {}
+        for key, value in node.items():
+            out.update(_leaves(value, f"{prefix}.{key}" if prefix else str(key)))
+        return out
+    return {prefix: node}
+
+
+def manifest_differences(a: Path, b: Path) -> list[str]:
+    """Return the dotted manifest fields (outside :data:`VOLATILE`) where two bundles differ."""
+    x, y = _leaves(_stable_manifest(a)), _leaves(_stable_manifest(b))
+    return sorted(k for k in set(x) | set(y) if x.get(k, None) != y.get(k, None))
 
 
 def _train(data: Path, out: Path, extra: list[str], workdir: Path) -> dict[str, Any]:
@@ -272,11 +291,15 @@ def bundle_invariance(data: Path, options: set[str], workdir: Path) -> dict[str,
                 )
                 runs["dask"]["digest"] = bundle_digest(out)
     digests = [r["digest"] for r in runs.values() if isinstance(r, dict)]
+    trained = sorted(workdir.glob("bundle-[wd]*"))
+    # Which fields differ, so that a new run-dependent field is seen, not hidden.
+    diff = sorted({f for other in trained[1:] for f in manifest_differences(trained[0], other)})
     return {
         "missions": int(json.loads((data / "manifest.json").read_text())["config"]["missions"]),
         "volatile_fields": [".".join(p) for p in VOLATILE],
         "runs": runs,
         "compared": len(digests),
+        "manifest_fields_differing": diff,
         "equal": (all(d == digests[0] for d in digests) if len(digests) >= 2 else None),
     }
 

@@ -47,6 +47,8 @@ def test_bundle_digest_ignores_only_the_volatile_fields(tmp_path):
     assert bt.bundle_digest(a)["manifest"] != bt.bundle_digest(c)["manifest"]
     assert bt.bundle_digest(a)["arrays"] != bt.bundle_digest(d)["arrays"]
     assert bt.bundle_digest(a)["manifest"] == bt.bundle_digest(d)["manifest"]
+    assert bt.manifest_differences(a, b) == []
+    assert bt.manifest_differences(a, c) == ["meta.training.dataset"]
 
 
 def test_measure_reports_the_child_peak_rss_and_failures(tmp_path):
