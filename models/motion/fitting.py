@@ -7,6 +7,9 @@ demonstrated velocities, the ``Sigma`` of eq. (14) from the letters'
 quantisation error, the representative words of every jammer-type token
 (farthest-point sampling per lateral-offset bin) and the token prior of
 eq. (13). Equation numbers as in ``docs/design.md``, "Equation numbering".
+It reads the data through :mod:`gdbn.models.motion.scan` (shard by shard,
+compact per-leg summaries, then only the words it keeps), so its memory does
+not grow with the number of missions (``docs/design.md``, "Scale").
 """
 
 from __future__ import annotations

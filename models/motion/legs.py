@@ -1,12 +1,15 @@
 """The expert's evasive legs and the words they make (Dictionary 2's raw material).
 
 This module owns reading a dataset's H1 flights into :class:`EvasiveLeg`
-records (:func:`evasive_legs`), turning a single-jammer leg into a word in
-the jammer frame (its height profile ``eta = w(xi)`` and the demonstrated
-velocities it spells, :func:`_word_of_leg`), the word index features
-``(q, 1/|xi_a|, 1/|xi_b|)`` and the demonstrations' UAV sampling. The frames
-are described in :mod:`gdbn.models.motion` and ``docs/design.md``,
-"Decisions on the paper's loose ends".
+records (:func:`evasive_legs`, one shard of steps in memory at a time:
+:func:`_read_h1` reads a shard, :func:`_cut_legs` cuts a block of whole
+missions into legs, :func:`_leg_of_cut` builds one leg; the fit's per-shard
+passes are in :mod:`gdbn.models.motion.scan`), turning a single-jammer leg
+into a word in the jammer frame (its height profile ``eta = w(xi)`` and the
+demonstrated velocities it spells, :func:`_word_of_leg`), the word index
+features ``(q, 1/|xi_a|, 1/|xi_b|)`` and the demonstrations' UAV sampling.
+The frames are described in :mod:`gdbn.models.motion` and
+``docs/design.md``, "Decisions on the paper's loose ends".
 """
 
 from __future__ import annotations
