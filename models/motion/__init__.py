@@ -57,6 +57,7 @@ profile by the accumulated quantisation error (``process_cov_`` per step).
 Layout. :mod:`~gdbn.models.motion.model` (the GDBN and its level methods),
 :mod:`~gdbn.models.motion.letters` (the velocity-letter GDBN),
 :mod:`~gdbn.models.motion.legs` (evasive legs and their words),
+:mod:`~gdbn.models.motion.scan` (the fit's per-shard passes over the data),
 :mod:`~gdbn.models.motion.fitting` (letters, words, tokens),
 :mod:`~gdbn.models.motion.tokens` (the token tables),
 :mod:`~gdbn.models.motion.candidates` (word transfer, candidate paths),
