@@ -12,7 +12,8 @@ Figures:
 - ``runs``: per K, ``wall_s`` of the command, ``max_rss_mb`` (the largest
   single process of the job: ``ru_maxrss`` of the wrapper's children, MiB)
   and ``tree_rss_mb`` (the peak of the summed RSS of the job's process tree,
-  polled every 0.1 s with psutil: what the workers add).
+  polled every 0.1 s with psutil: what the workers add), and the
+  per-dictionary ``fit_seconds`` that ``gdbn train`` prints.
 - ``linearity``: least squares ``wall_s = fixed_s + per_mission_ms * K`` and R^2.
 - ``memory``: the requirement ``max_rss <= 1.5 GB`` (1.5e9 bytes) at every
   K, and the target ``flat within 20%`` (``max_over_min`` of ``max_rss``,
@@ -254,7 +255,10 @@ def _train(data: Path, out: Path, extra: list[str], workdir: Path) -> dict[str, 
     shutil.rmtree(out, ignore_errors=True)
     cmd = gdbn_command("train", "--data", str(data), "--out", str(out), "--no-progress", *extra)
     row = measure(cmd, workdir)
-    row.pop("stdout")
+    try:  # gdbn train prints one JSON object; keep its per-dictionary fit times
+        row["fit_seconds"] = json.loads(row.pop("stdout")).get("fit_seconds")
+    except ValueError:
+        row["fit_seconds"] = None
     return row
 
 

@@ -76,6 +76,7 @@ def test_tiny_end_to_end_run(tmp_path):
     got = bt.run(sizes=(6, 10), cache=tmp_path / "cache")
     assert [r["missions"] for r in got["runs"]] == [6, 10]
     assert all(r["wall_s"] > 0 and r["max_rss_mb"] > 100 for r in got["runs"])
+    assert all(isinstance(r["fit_seconds"], dict) for r in got["runs"])
     assert set(got["linearity"]) == {"fixed_s", "per_mission_ms", "r2"}
     assert got["memory"]["requirement_met"] in (True, False)
     assert got["bundle"]["missions"] == 6
