@@ -42,6 +42,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -265,9 +266,13 @@ def _train(data: Path, out: Path, extra: list[str], workdir: Path) -> dict[str, 
 def _local_cluster():
     from dask.distributed import LocalCluster
 
-    return LocalCluster(
-        n_workers=TRAIN_WORKERS, threads_per_worker=1, processes=True, dashboard_address=None
-    )
+    with warnings.catch_warnings():
+        # Without a dashboard the scheduler still serves HTTP (health, metrics)
+        # on 8787 and moves to a free port if another cluster holds it.
+        warnings.filterwarnings("ignore", message="Port .* is already in use")
+        return LocalCluster(
+            n_workers=TRAIN_WORKERS, threads_per_worker=1, processes=True, dashboard_address=None
+        )
 
 
 def bundle_invariance(data: Path, options: set[str], workdir: Path) -> dict[str, Any]:

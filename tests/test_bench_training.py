@@ -85,3 +85,33 @@ def test_tiny_end_to_end_run(tmp_path):
     # The datasets are cached: a second run reuses them (no generation time).
     path, seconds = bt.dataset(6, tmp_path / "cache")
     assert seconds is None and (path / "manifest.json").exists()
+
+
+def test_bundle_invariance_compares_every_engine(tmp_path, monkeypatch):
+    # gdbn train stands in for a fake that writes a bundle from its options,
+    # so the comparison and the bench's own LocalCluster are exercised here.
+    (tmp_path / "manifest.json").write_text(json.dumps({"config": {"missions": 7}}))
+    seen = []
+
+    def fake_train(data, out, extra, workdir, arrays=b"same"):
+        seen.append(extra)
+        meta = {"training": {"dataset": str(data), "workers": extra[-1]}}
+        _bundle(out, {"kind": "m", "meta": meta}, arrays=arrays)
+        return {"wall_s": 0.1}
+
+    monkeypatch.setattr(bt, "_train", fake_train)
+    got = bt.bundle_invariance(tmp_path, {"--workers", "--scheduler"}, tmp_path)
+    assert [e[0] for e in seen] == ["--workers", "--workers", "--scheduler"]
+    assert seen[2][1].startswith("tcp://")
+    assert got["compared"] == 3 and got["equal"] is True
+    assert got["manifest_fields_differing"] == []
+
+    def odd_train(data, out, extra, workdir):
+        return fake_train(data, out, extra, workdir, arrays=extra[-1].encode())
+
+    monkeypatch.setattr(bt, "_train", odd_train)
+    (tmp_path / "again").mkdir()
+    got = bt.bundle_invariance(tmp_path, {"--workers"}, tmp_path / "again")
+    assert got["compared"] == 2 and got["equal"] is False
+    assert got["runs"]["dask"] == "unavailable: gdbn train has no --scheduler"
+    assert got["manifest_fields_differing"] == []  # the arrays differ, not the manifest
