@@ -17,6 +17,7 @@ Krayani et al., Section III-B and Fig. 4.
 
 from __future__ import annotations
 
+import inspect
 import os
 import time
 from dataclasses import dataclass, field
@@ -26,12 +27,11 @@ from typing import Any
 import torch
 
 from gdbn.bundle import BundleError, read_bundle, sha256_file, write_bundle
+from gdbn.models.training import DICTIONARIES
 
 __all__ = ["DICTIONARIES", "WORLD_MODEL_KIND", "WorldModel"]
 
 WORLD_MODEL_KIND = "gdbn-world-model"
-# The dictionaries :meth:`WorldModel.fit` fits, in order (one progress stage each).
-DICTIONARIES = ("plan", "motion", "signal")
 _PARTS = DICTIONARIES
 
 
@@ -41,6 +41,13 @@ def _classes() -> dict[str, type]:
     from gdbn.models.signal import SignalDictionary
 
     return {"plan": PlanDictionary, "motion": MotionDictionary, "signal": SignalDictionary}
+
+
+def _fit_part(part: Any, dataset: Any, shard_map: Any) -> Any:
+    # A dictionary whose fit_dataset does not stream yet takes no shard map.
+    if "shard_map" in inspect.signature(part.fit_dataset).parameters:
+        return part.fit_dataset(dataset, shard_map=shard_map)
+    return part.fit_dataset(dataset)
 
 
 @dataclass
@@ -75,6 +82,7 @@ class WorldModel:
         random_state: int = 0,
         options: dict[str, dict[str, Any]] | None = None,
         progress: Any = None,
+        shard_map: Any = None,
     ) -> WorldModel:
         """Fit the three dictionaries on a demonstration dataset.
 
@@ -86,20 +94,27 @@ class WorldModel:
             Seed of every dictionary (training is deterministic given it).
         options : dict, optional
             Constructor keyword arguments per dictionary, e.g.
-            ``{"signal": {"false_alarm_per_km": 0.05}}``.
+            ``{"signal": {"false_alarm_per_km": 0.05}}``; checked by
+            :func:`~gdbn.models.training.check_training_options` before any fit.
         progress : callable, optional
             Called with a short message before each stage.
+        shard_map : callable, optional
+            ``shard_map(fn, tasks) -> list`` on which every dictionary runs its
+            per-shard passes (:mod:`gdbn.models.training`); None runs them
+            inline. The fitted model is the same for any map.
 
         Returns
         -------
         WorldModel
         """
         from gdbn.datasets.storage import load_dataset
+        from gdbn.models.training import TrainingConfigError, check_training_options
 
-        options = options or {}
-        unknown = sorted(set(options) - set(_PARTS))
-        if unknown:
-            raise ValueError(f"options: unknown dictionaries {unknown}; expected keys {_PARTS}")
+        try:
+            checked = check_training_options(options or {})
+        except TrainingConfigError as exc:
+            raise TrainingConfigError(f"options: {exc}") from None
+        options = {name: section for name, section in checked.items() if section}
         dataset = load_dataset(dataset_dir)
         say = progress or (lambda _msg: None)
         parts: dict[str, Any] = {}
@@ -108,7 +123,7 @@ class WorldModel:
             say(f"fitting the {name} dictionary")
             t0 = time.perf_counter()
             kwargs = {"random_state": random_state, **options.get(name, {})}
-            parts[name] = klass(**kwargs).fit_dataset(dataset)
+            parts[name] = _fit_part(klass(**kwargs), dataset, shard_map)
             timings[f"{name}_s"] = round(time.perf_counter() - t0, 3)
         manifest_path = Path(dataset.path) / "manifest.json"
         training = {

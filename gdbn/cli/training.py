@@ -11,6 +11,8 @@ import typer
 from gdbn.cli._common import (
     PROGRESS_OPTION,
     app,
+    batch_job_errors,
+    check_job_options,
     check_seed,
     fail,
     stage_progress,
@@ -22,14 +24,27 @@ def train(
     data: Annotated[Path, typer.Option(help="Dataset directory written by `gdbn generate`.")],
     out: Annotated[Path, typer.Option(help="Model bundle directory to write.")],
     seed: Annotated[int, typer.Option(help="Seed of every dictionary (>= 0).")] = 0,
+    workers: Annotated[
+        int | None, typer.Option(help="Worker processes (default: all cores; 1 = inline).")
+    ] = None,
+    scheduler: Annotated[
+        str | None, typer.Option(help="Dask scheduler address (needs the [dask] extra).")
+    ] = None,
+    config: Annotated[
+        Path | None,
+        typer.Option(help="Hyperparameters: a TOML (or .json) file of [plan], [motion] and "
+                          "[signal] tables."),
+    ] = None,
     progress: Annotated[bool | None, PROGRESS_OPTION] = None,
 ) -> None:
-    """Fit the world model (Dictionaries 1-3) and write a model bundle."""
+    """Fit the world model (Dictionaries 1-3) shard by shard and write a model bundle.
+
+    The bundle is the same for any --workers or --scheduler.
+    """
     check_seed(seed)
+    check_job_options(workers, scheduler, out)
     if not data.is_dir():
         fail(f"--data: {str(data)!r} is not a dataset directory")
-    if out.exists() and not out.is_dir():
-        fail(f"--out: {str(out)!r} exists and is not a directory")
     if out.is_dir() and any(out.iterdir()) and not (out / "manifest.json").exists():
         # the bundle writer refuses it too, but only after the fit
         fail(f"--out: {str(out)!r} is a non-empty directory that is not a model bundle")
@@ -44,24 +59,11 @@ def train(
         fail(f"--data: {exc}")
     except RecursionError:
         fail(f"--data: manifest.json in {str(data)!r} is nested too deep")
-
-    from gdbn.bundle import BundleError
-    from gdbn.models.world import DICTIONARIES, WorldModel
+    options = _read_config(config)
 
     t0 = time.perf_counter()
-    try:
-        with stage_progress(progress, len(DICTIONARIES) + 1) as say:
-            model = WorldModel.fit(data, random_state=seed, progress=say)
-            say("writing the model bundle")
-            path = model.save(out)
-    except DatasetError as exc:
-        fail(f"--data: {exc}")
-    except BundleError as exc:
-        fail(f"--out: {exc}")
-    except ValueError as exc:  # a dataset too small for a dictionary (no evasive leg, ...)
-        fail(f"--data: {exc}")
-    except OSError as exc:
-        fail(f"--out: cannot write {str(out)!r}: {exc.strerror or exc}")
+    with batch_job_errors(out, scheduler):
+        model, path = _fit_and_save(data, out, seed, options, workers, scheduler, progress)
     typer.echo(
         json.dumps(
             {"model": str(path), "seconds": round(time.perf_counter() - t0, 2),
@@ -69,6 +71,46 @@ def train(
             indent=2,
         )
     )
+
+
+def _read_config(config: Path | None) -> dict:
+    # Every dictionary's hyperparameters, checked before any fit.
+    if config is None:
+        return {}
+    from gdbn.models.training import TrainingConfigError, read_training_config
+
+    try:
+        checked = read_training_config(config)
+    except TrainingConfigError as exc:
+        fail(f"--config: {exc}")
+    return {name: section for name, section in checked.items() if section}
+
+
+def _fit_and_save(data, out, seed, options, workers, scheduler, progress):
+    from gdbn.bundle import BundleError
+    from gdbn.datasets.storage import DatasetError
+    from gdbn.models.training import DICTIONARIES, shard_map_from_options
+    from gdbn.models.world import WorldModel
+
+    try:
+        with (
+            shard_map_from_options(workers, scheduler, progress) as shard_map,
+            stage_progress(progress, len(DICTIONARIES) + 1) as say,
+        ):
+            model = WorldModel.fit(data, random_state=seed, options=options, progress=say,
+                                   shard_map=shard_map)
+            say("writing the model bundle")
+            return model, model.save(out)
+    except DatasetError as exc:
+        fail(f"--data: {exc}")
+    except BundleError as exc:
+        fail(f"--out: {exc}")
+    except ConnectionError:
+        raise  # batch_job_errors names the scheduler
+    except ValueError as exc:  # a dataset too small for a dictionary (no evasive leg, ...)
+        fail(f"--data: {exc}")
+    except OSError as exc:
+        fail(f"--out: cannot write {str(out)!r}: {exc.strerror or exc}")
 
 
 @app.command("inspect")

@@ -29,17 +29,21 @@ import torch
 from gdbn._checks import check_is_fitted, check_scalar
 from gdbn.models.signal.calibration import calibrate_threshold
 from gdbn.models.signal.detector import SignalDetector
-from gdbn.models.signal.evaluation import evaluate_detection, pad_streams, split_streams
-from gdbn.models.signal.features import signal_features
+from gdbn.models.signal.evaluation import evaluate_detection, pad_streams
+from gdbn.models.signal.features import KIND_NAMES, signal_features
 from gdbn.models.signal.filtering import DetectionBlock, initial_state, run_filter
 from gdbn.models.signal.letters import SignalGDBN
 from gdbn.models.signal.model import SignalJammerGDBN
 from gdbn.models.signal.state import FITTED_SCALARS, GDBN_PARAMS
+from gdbn.models.signal.streaming import (
+    merge_samples,
+    merge_sums,
+    statistics_shard,
+    vocabulary_shard,
+)
+from gdbn.models.training import fold_shards
 
 __all__ = ["SignalDictionary"]
-
-_COLUMNS = ["mission_id", "hypothesis", "sinr_db", "jammed"]
-
 
 class SignalDictionary(SignalJammerGDBN):
     """Dictionary 3: signal letters, jammer indicator and jamming detection.
@@ -169,6 +173,8 @@ class SignalDictionary(SignalJammerGDBN):
             check_scalar(
                 self.sinr_noise_db, "sinr_noise_db", numbers.Real, low=0.0, include_low=False
             )
+        # The letter level's own parameters, before any data is read.
+        self._make_gdbn(1.0)._validate_params()
 
     def fit(self, sequences: Any, letters: Any = None) -> SignalDictionary:
         """Fit the letter level on ``[sinr_db, jammed]`` streams (no threshold calibration).
@@ -192,8 +198,10 @@ class SignalDictionary(SignalJammerGDBN):
         self.gdbn_ = self._make_gdbn(self.sinr_noise_db_).fit(sequences, letters)
         return self
 
-    def fit_dataset(self, dataset: Any, mission_ids: Any = None) -> SignalDictionary:
-        """Fit on a demonstration dataset and calibrate the detection threshold.
+    def fit_dataset(
+        self, dataset: Any, mission_ids: Any = None, *, shard_map: Any = None
+    ) -> SignalDictionary:
+        """Fit on a demonstration dataset, shard by shard, and calibrate the detection threshold.
 
         The missions (all, or ``mission_ids``) are split with ``random_state``:
         ``calibration_fraction`` of them (at most ``max_calibration_missions``)
@@ -208,11 +216,22 @@ class SignalDictionary(SignalJammerGDBN):
         step) so that ``false_alarm_per_km`` bounds the false-detection rate
         with 90% confidence.
 
+        The steps are read one shard at a time, in two passes
+        (:mod:`~gdbn.models.signal.streaming`): the first keeps a seeded
+        bottom-k sample of every kind for the vocabularies, the second sums
+        the tables, letter moments and dynamics. Memory is bounded by a shard
+        and the samples, not by the number of missions; the per-shard results
+        are merged in shard order, so the fit is the same for any
+        ``shard_map`` (``docs/design.md``, "Scale").
+
         Parameters
         ----------
         dataset : gdbn.datasets.storage.Dataset
         mission_ids : array-like of int, optional
             Missions to use (e.g. a training split).
+        shard_map : callable, optional
+            ``shard_map(fn, tasks) -> list`` (see :mod:`gdbn.models.training`);
+            None runs the shards inline.
 
         Returns
         -------
@@ -221,17 +240,26 @@ class SignalDictionary(SignalJammerGDBN):
         """
         self._validate_params()
         t0 = time.perf_counter()
-        steps = dataset.steps(columns=_COLUMNS)
-        col = {name: steps.column(name).to_numpy() for name in _COLUMNS}
-        train_ids, cal_ids = self._split_missions(col["mission_id"].astype(np.int64), mission_ids)
+        shards = [
+            dataset.read_shard("missions", i, ["mission_id"]).column(0).to_numpy()
+            for i in range(dataset.n_shards)
+        ]
+        all_ids = np.concatenate(shards).astype(np.int64) if shards else np.zeros(0, np.int64)
+        train_ids, cal_ids = self._split_missions(all_ids, mission_ids)
         sinr_noise_db, step_m = self._scenario_constants(dataset)
         self.sinr_noise_db_ = float(
             sinr_noise_db if self.sinr_noise_db is None else self.sinr_noise_db
         )
         self.step_m_ = float(step_m)
-        self.gdbn_ = self._fit_streams(col, train_ids)
+        tasks = [
+            {"path": str(dataset.path), "shard": i,
+             "train": np.intersect1d(ids, train_ids).tolist(),
+             "calibration": np.intersect1d(ids, cal_ids).tolist()}
+            for i, ids in enumerate(shards)
+        ]
+        self.gdbn_, nominal = self._fit_shards(tasks, shard_map)
         self.fit_seconds_ = time.perf_counter() - t0
-        self._calibrate(col, cal_ids)
+        self._calibrate(nominal, cal_ids)
         self.train_missions_ = train_ids.tolist()
         self.calibration_missions_ = cal_ids.tolist()
         self.total_fit_seconds_ = time.perf_counter() - t0
@@ -258,34 +286,31 @@ class SignalDictionary(SignalJammerGDBN):
         perm = rng.permutation(len(ids))
         return np.sort(ids[perm[n_cal:]]), np.sort(ids[perm[:n_cal]])
 
-    def _fit_streams(self, col: dict[str, np.ndarray], train_ids: np.ndarray) -> SignalGDBN:
-        # Both hypotheses' streams of the training missions; P(J_t | J_{t-1})
+    def _fit_shards(
+        self, tasks: list[dict[str, Any]], shard_map: Any
+    ) -> tuple[SignalGDBN, list[np.ndarray]]:
+        # Pass 1: kind counts, bottom-k samples, calibration streams; the
+        # vocabularies on the merged samples; pass 2: the sums. P(J_t | J_{t-1})
         # from the H0 streams only.
-        mid = col["mission_id"].astype(np.int64)
-        keep = np.isin(mid, train_ids)
-        hyp = col["hypothesis"][keep].astype(np.int64)
-        key = mid[keep] * 2 + hyp
-        # Rows are ordered by (mission, hypothesis, step): a stream starts
-        # where the key changes; dGamma is the dataset's dsinr_db (0 at step 0).
-        first = np.ones(len(key), dtype=bool)
-        first[1:] = key[1:] != key[:-1]
-        gamma = col["sinr_db"][keep].astype(np.float64)
-        dgamma = np.zeros_like(gamma)
-        dgamma[1:] = np.diff(gamma)
-        dgamma[first] = 0.0
-        X = np.stack([gamma, dgamma], axis=-1)
-        jammed = col["jammed"][keep].astype(bool)
         g = self._make_gdbn(self.sinr_noise_db_)
-        return g.fit_arrays(X, jammed, first, jammer_rows=hyp == 0)
+        seeded = [{**t, "random_state": int(self.random_state),
+                   "max_samples": int(self.max_vocabulary_samples)} for t in tasks]
+        first = fold_shards(shard_map, vocabulary_shard, seeded, merge_samples)
+        if (first["counts"] < 2).any():
+            got = ", ".join(f"{k}={c}" for k, c in zip(KIND_NAMES, first["counts"], strict=True))
+            raise ValueError(
+                "Dictionary 3 needs at least 2 training steps of every kind (streams that "
+                f"enter and leave jamming); got {got}"
+            )
+        vocabs = [g.fit_vocabulary(kind, X) for kind, (_, X) in enumerate(first["samples"])]
+        letters = [{"nodes": v.nodes_, "weights": v.feature_weights_} for v in vocabs]
+        second = [{"path": t["path"], "shard": t["shard"], "train": t["train"],
+                   "vocabularies": letters} for t in tasks]
+        sums = fold_shards(shard_map, statistics_shard, second, merge_sums)
+        return g.fit_statistics(vocabs, sums), first["nominal"]
 
-    def _calibrate(self, col: dict[str, np.ndarray], cal_ids: np.ndarray) -> None:
+    def _calibrate(self, nominal: list[np.ndarray], cal_ids: np.ndarray) -> None:
         # Held-out jammer-free streams, padded with NaN into one batch.
-        mid = col["mission_id"].astype(np.int64)
-        cal = np.isin(mid, cal_ids)
-        key = mid[cal] * 2 + col["hypothesis"][cal].astype(np.int64)
-        sinr = col["sinr_db"][cal].astype(np.float64)
-        jam = col["jammed"][cal].astype(bool)
-        nominal = [s for s, j in split_streams(key, sinr, jam) if not j.any()]
         if not nominal:
             raise ValueError("the calibration missions have no jammer-free stream to calibrate on")
         self.threshold_ = float("nan")
@@ -300,7 +325,8 @@ class SignalDictionary(SignalJammerGDBN):
     def _scenario_constants(dataset: Any) -> tuple[float, float]:
         # The measurement noise and the step length of the dataset's scenarios
         # (the generator gives every mission the same ones).
-        table = dataset.missions(columns=["scenario_json"])
+        # (the first shard's first mission: the whole table is K JSON strings)
+        table = dataset.read_shard("missions", 0, ["scenario_json"])
         scen = json.loads(table.column("scenario_json")[0].as_py())
         noise = float(scen.get("channel", {}).get("sinr_noise_db", 1.0))
         step = float(scen.get("uav", {}).get("step_m", 1.0))

@@ -285,12 +285,6 @@ class SignalGDBN(GDBN):
     ) -> tuple[np.ndarray, dict[str, np.ndarray], list[GrowingNeuralGas]]:
         # One growing neural gas per kind on a seeded subsample; every sample
         # is then assigned to its letter. Letters are stored kind by kind.
-        caps = (
-            self.max_nominal_letters,
-            self.max_transition_letters,
-            self.max_jammed_letters,
-            self.max_transition_letters,
-        )
         labels = np.empty(X.shape[0], dtype=np.int64)
         parts: dict[str, list[np.ndarray]] = {"means": [], "covs": [], "counts": [], "kinds": []}
         vocabs, offset = [], 0
@@ -300,14 +294,7 @@ class SignalGDBN(GDBN):
             rng = np.random.default_rng([int(self.random_state), kind])
             m = min(len(idx), int(self.max_vocabulary_samples))
             sub = np.sort(rng.choice(len(idx), size=m, replace=False)) if m < len(idx) else None
-            params: dict[str, Any] = {
-                "max_nodes": caps[kind],
-                "random_state": int(self.random_state) + kind,
-                "feature_weights": "inverse_variance",
-                "reg_covar": self.reg_covar,
-            }
-            params.update(self.vocabulary_params or {})
-            gng = GrowingNeuralGas(**params).fit(Xk if sub is None else Xk[sub])
+            gng = self.fit_vocabulary(kind, Xk if sub is None else Xk[sub])
             local = nearest_node(gng, Xk)
             Kk = gng.n_letters_
             mu, cov, cnt = letter_statistics(Xk, local, Kk, self.reg_covar)
@@ -321,6 +308,78 @@ class SignalGDBN(GDBN):
             vocabs.append(gng)
             offset += Kk
         return labels, {k: np.concatenate(v) for k, v in parts.items()}, vocabs
+
+    def fit_vocabulary(self, kind: int, samples: np.ndarray) -> GrowingNeuralGas:
+        """Grow the vocabulary of one kind on its samples (at most ``max_vocabulary_samples``).
+
+        Parameters
+        ----------
+        kind : int
+            Index into :data:`KIND_NAMES`.
+        samples : ndarray of shape (m, 2)
+            ``[Gamma, dGamma]`` of steps of that kind.
+
+        Returns
+        -------
+        GrowingNeuralGas
+            Fitted; its nodes are the kind's letters.
+        """
+        caps = (
+            self.max_nominal_letters,
+            self.max_transition_letters,
+            self.max_jammed_letters,
+            self.max_transition_letters,
+        )
+        params: dict[str, Any] = {
+            "max_nodes": caps[kind],
+            "random_state": int(self.random_state) + kind,
+            "feature_weights": "inverse_variance",
+            "reg_covar": self.reg_covar,
+        }
+        params.update(self.vocabulary_params or {})
+        return GrowingNeuralGas(**params).fit(samples)
+
+    def fit_statistics(
+        self, vocabularies: list[GrowingNeuralGas], sums: dict[str, np.ndarray]
+    ) -> SignalGDBN:
+        """Fit from the four vocabularies and the merged sums of a streaming pass.
+
+        What :meth:`fit_arrays` computes from the steps, computed from
+        :func:`~gdbn.models.signal.streaming.step_sums` merged over shards
+        (``docs/design.md``, "Scale").
+
+        Parameters
+        ----------
+        vocabularies : list of GrowingNeuralGas
+            One per kind, fitted (:meth:`fit_vocabulary`).
+        sums : dict of ndarray
+            Merged sums, letters numbered kind by kind and referred to the nodes.
+
+        Returns
+        -------
+        SignalGDBN
+            ``self``, fitted.
+        """
+        from gdbn.models.signal.streaming import dynamics_moments, letter_moments
+
+        self._validate_params()
+        kinds = np.concatenate(
+            [np.full(g.n_letters_, k, dtype=np.int64) for k, g in enumerate(vocabularies)]
+        )
+        refs = np.concatenate([g.nodes_ for g in vocabularies])
+        means, covs, counts = letter_moments(sums, kinds, refs, self.reg_covar)
+        self.vocabulary_ = None
+        self.vocabularies_ = list(vocabularies)
+        tables = ("transition_counts", "initial_counts", "jammer_counts", "jammer_initial_counts")
+        self._set_fitted(letter_means=means, letter_covs=covs, letter_counts=counts,
+                         letter_kinds=kinds, **{name: sums[name] for name in tables})
+        drift, Q = dynamics_moments(sums)
+        eye = torch.eye(2, dtype=torch.float64)
+        Q = torch.from_numpy(Q)
+        self._set_dynamics(torch.from_numpy(drift), 0.5 * (Q + Q.T) + self.reg_covar * eye)
+        if gdbn.is_validation_enabled():
+            self._validate_fitted()
+        return self
 
     def _set_fitted(
         self,

@@ -26,6 +26,7 @@ from gdbn.models.signal.features import KIND_J, KIND_PREV
 __all__ = [
     "check_training_arrays",
     "count_tables",
+    "nearest_letter",
     "nearest_node",
     "signal_tables",
 ]
@@ -46,13 +47,37 @@ def nearest_node(gng: GrowingNeuralGas, X: np.ndarray, chunk: int = 1 << 18) -> 
     -------
     ndarray of int64 of shape (n,)
     """
+    if X.shape[1] != 2:
+        return gng.predict(X)
+    return nearest_letter(gng.nodes_, gng.feature_weights_, X, chunk)
+
+
+def nearest_letter(
+    nodes: np.ndarray, weights: np.ndarray, X: np.ndarray, chunk: int = 1 << 18
+) -> np.ndarray:
+    """Index of the nearest node of every 2-d sample under the weighted squared distance.
+
+    What :func:`nearest_node` computes from a growing neural gas' ``nodes_``
+    and ``feature_weights_`` alone, so a worker process can assign letters
+    without the learner.
+
+    Parameters
+    ----------
+    nodes : ndarray of shape (K, 2)
+    weights : ndarray of shape (2,)
+    X : ndarray of float64 of shape (n, 2)
+    chunk : int
+        Samples per pass.
+
+    Returns
+    -------
+    ndarray of int64 of shape (n,)
+    """
     # The GNG's own assignment (weighted squared distance), in fewer passes
     # over the data: argmin_k w.n_k^2 - 2 sum_j w_j x_j n_kj. At K = 1000
     # missions this assigns millions of samples.
-    w = gng.feature_weights_
-    nodes = gng.nodes_
-    if X.shape[1] != 2:
-        return gng.predict(X)
+    nodes = np.asarray(nodes, dtype=np.float64)
+    w = np.asarray(weights, dtype=np.float64)
     lin = -2.0 * (nodes * w).T
     const = (w * nodes * nodes).sum(-1)
     out = np.empty(X.shape[0], dtype=np.int64)
