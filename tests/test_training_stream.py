@@ -246,6 +246,11 @@ def test_training_options_are_checked_by_each_dictionary():
         "level": ({"signal": {"max_nominal_letters": 0}}, "signal.max_nominal_letters: "),
         "seed": ({"motion": {"random_state": 1}}, "motion.random_state: set by the training"),
         "table": ({"signal": 3}, "signal: expected a table"),
+        "gng": ({"signal": {"vocabulary_params": {"eps_b": 2.0}}},
+                r"signal.vocabulary_params: eps_b must be in \(0.0, 1.0\]; got 2.0"),
+        "gng key": ({"signal": {"vocabulary_params": {"epsilon": 0.1}}},
+                    r"signal.vocabulary_params: unknown GrowingNeuralGas parameters "
+                    r"\['epsilon'\]"),
     }
     for options, message in cases.values():
         with pytest.raises(TrainingConfigError, match=message):

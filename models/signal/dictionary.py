@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from gdbn._checks import check_is_fitted, check_scalar
+from gdbn.gng import GrowingNeuralGas
 from gdbn.models.signal.calibration import calibrate_threshold
 from gdbn.models.signal.detector import SignalDetector
 from gdbn.models.signal.evaluation import evaluate_detection, pad_streams
@@ -44,6 +45,26 @@ from gdbn.models.signal.streaming import (
 from gdbn.models.training import fold_shards
 
 __all__ = ["SignalDictionary"]
+
+def _check_vocabulary_params(params: Any) -> None:
+    # Extra GrowingNeuralGas parameters, checked by the learner's own rules.
+    if params is None:
+        return
+    if not isinstance(params, dict):
+        raise TypeError(
+            "vocabulary_params must be a dict of GrowingNeuralGas parameters; got "
+            f"{type(params).__name__}"
+        )
+    gng = GrowingNeuralGas()
+    valid = gng.get_params(deep=False)
+    unknown = sorted(set(params) - set(valid))
+    if unknown:
+        raise ValueError(
+            f"unknown GrowingNeuralGas parameters {unknown}; expected some "
+            f"of {sorted(valid)}"
+        )
+    gng.set_params(**params)._check_params()
+
 
 class SignalDictionary(SignalJammerGDBN):
     """Dictionary 3: signal letters, jammer indicator and jamming detection.
@@ -173,8 +194,9 @@ class SignalDictionary(SignalJammerGDBN):
             check_scalar(
                 self.sinr_noise_db, "sinr_noise_db", numbers.Real, low=0.0, include_low=False
             )
-        # The letter level's own parameters, before any data is read.
+        # The letter level's and its learners' own parameters, before any data is read.
         self._make_gdbn(1.0)._validate_params()
+        _check_vocabulary_params(self.vocabulary_params)
 
     def fit(self, sequences: Any, letters: Any = None) -> SignalDictionary:
         """Fit the letter level on ``[sinr_db, jammed]`` streams (no threshold calibration).
