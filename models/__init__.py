@@ -4,7 +4,9 @@
 plans), Dictionary 2 (:class:`MotionDictionary`, velocity words grouped into
 jammer-type tokens), Dictionary 3 (:class:`SignalDictionary`, SINR letters
 under H0 and H1) and their composition :class:`WorldModel` with its bundle
-format. Submodules are imported on first attribute access.
+format; :mod:`gdbn.models.training` is the engine their fits stream a dataset
+through, shard by shard (``docs/design.md``, "Scale"). Submodules are
+imported on first attribute access.
 """
 
 from __future__ import annotations

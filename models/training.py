@@ -28,6 +28,7 @@ __all__ = [
     "ShardMap",
     "TrainingConfigError",
     "check_training_options",
+    "dictionary_classes",
     "fold_shards",
     "read_training_config",
     "sequential_map",
@@ -174,7 +175,8 @@ def fold_shards(
     return acc
 
 
-def _classes() -> dict[str, type]:
+def dictionary_classes() -> dict[str, type]:
+    """Return the dictionary classes by section name, in fitting order."""
     from gdbn.models.motion import MotionDictionary
     from gdbn.models.plan import PlanDictionary
     from gdbn.models.signal import SignalDictionary
@@ -214,7 +216,7 @@ def check_training_options(options: Any) -> dict[str, dict[str, Any]]:
         raise TrainingConfigError(
             f"{unknown[0]}: unknown section; expected one of {list(DICTIONARIES)}"
         )
-    classes = _classes()
+    classes = dictionary_classes()
     out: dict[str, dict[str, Any]] = {}
     for name in DICTIONARIES:
         section = options.get(name, {})

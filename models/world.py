@@ -27,20 +27,12 @@ from typing import Any
 import torch
 
 from gdbn.bundle import BundleError, read_bundle, sha256_file, write_bundle
-from gdbn.models.training import DICTIONARIES
+from gdbn.models.training import DICTIONARIES, dictionary_classes
 
 __all__ = ["DICTIONARIES", "WORLD_MODEL_KIND", "WorldModel"]
 
 WORLD_MODEL_KIND = "gdbn-world-model"
 _PARTS = DICTIONARIES
-
-
-def _classes() -> dict[str, type]:
-    from gdbn.models.motion import MotionDictionary
-    from gdbn.models.plan import PlanDictionary
-    from gdbn.models.signal import SignalDictionary
-
-    return {"plan": PlanDictionary, "motion": MotionDictionary, "signal": SignalDictionary}
 
 
 def _fit_part(part: Any, dataset: Any, shard_map: Any) -> Any:
@@ -119,7 +111,7 @@ class WorldModel:
         say = progress or (lambda _msg: None)
         parts: dict[str, Any] = {}
         timings: dict[str, float] = {}
-        for name, klass in _classes().items():
+        for name, klass in dictionary_classes().items():
             say(f"fitting the {name} dictionary")
             t0 = time.perf_counter()
             kwargs = {"random_state": random_state, **options.get(name, {})}
@@ -184,7 +176,7 @@ class WorldModel:
                 f"{list(_PARTS)}, got {sorted(configs) if isinstance(configs, dict) else configs!r}"
             )
         parts = {}
-        for name, klass in _classes().items():
+        for name, klass in dictionary_classes().items():
             prefix = f"{name}."
             part = {k[len(prefix) :]: v for k, v in arrays.items() if k.startswith(prefix)}
             try:

@@ -21,6 +21,8 @@ modules, by responsibility:
 * :mod:`~gdbn.models.signal.calibration` - :func:`calibrate_threshold`;
 * :mod:`~gdbn.models.signal.dictionary` - :class:`SignalDictionary`, the
   fitted estimator (a GDBN with the jammer level);
+* :mod:`~gdbn.models.signal.streaming` - its fit's per-shard passes (a
+  bottom-k vocabulary sample, sufficient statistics) and their merges;
 * :mod:`~gdbn.models.signal.state` - what its state dict holds beside the
   letter level;
 * :mod:`~gdbn.models.signal.evaluation` - detection metrics.
