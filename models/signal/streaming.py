@@ -131,6 +131,11 @@ def shard_streams(col: dict[str, np.ndarray], train_ids: Any) -> dict[str, np.nd
 
 def _bottom_k(keys: np.ndarray, X: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     # The k smallest keys, sorted (ties, which need a 64-bit collision, by X).
+    # A partition first: sorting a whole shard's keys cost 10x the pass.
+    if len(keys) > k:
+        kth = np.partition(keys, k - 1)[k - 1]
+        keep = keys <= kth  # every tie at the k-th key stays a candidate
+        keys, X = keys[keep], X[keep]
     order = np.lexsort((X[:, 1], X[:, 0], keys))[:k]
     return keys[order], X[order]
 
