@@ -344,3 +344,12 @@ def test_unreachable_scheduler_exits_2_and_writes_nothing(dataset_dir, tmp_path)
     assert r.returncode == 2, r.stderr
     assert "--scheduler: cannot connect to the Dask scheduler at 'tcp://127.0.0.1:1'" in r.stderr
     assert not (tmp_path / "m").exists()
+
+
+def test_train_progress_counts_the_signal_shards(dataset_dir, tmp_path):
+    r = runner.invoke(app, ["train", "--data", str(dataset_dir), "--out", str(tmp_path / "m"),
+                            "--workers", "1", "--progress"])
+    assert r.exit_code == 0, r.output
+    # the two passes of Dictionary 3 over the 3 shards, beside the stage bar
+    assert r.stderr.count("train shards: 100%") >= 2 and "3/3" in r.stderr
+    assert "train: 100%" in r.stderr
