@@ -353,3 +353,19 @@ def test_train_progress_counts_the_signal_shards(dataset_dir, tmp_path):
     # the two passes of Dictionary 3 over the 3 shards, beside the stage bar
     assert r.stderr.count("train shards: 100%") >= 2 and "3/3" in r.stderr
     assert "train: 100%" in r.stderr
+
+
+def test_training_config_files_json_and_unreadable(tmp_path):
+    from gdbn.models.training import read_training_config
+
+    path = tmp_path / "train.json"
+    path.write_text(json.dumps({"signal": {"persistence": 3}, "plan": {}}))
+    assert read_training_config(path) == {"plan": {}, "motion": {}, "signal": {"persistence": 3}}
+    path.write_text("[1, 2]")
+    with pytest.raises(TrainingConfigError, match="expected a table of sections"):
+        read_training_config(path)
+    path.write_text("{")
+    with pytest.raises(TrainingConfigError, match="is not valid JSON"):
+        read_training_config(path)
+    with pytest.raises(TrainingConfigError, match="cannot read .*nope.toml"):
+        read_training_config(tmp_path / "nope.toml")
