@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
 from typing import Any
 
 __all__ = [
@@ -119,6 +120,9 @@ def shard_map_from_options(
 def shard_tasks(dataset: Any, **params: Any) -> list[dict[str, Any]]:
     """One task per shard of ``dataset``: ``{"path": str, "shard": i, **params}``.
 
+    The path is absolute, so a worker started in another directory (a Dask
+    worker) finds the dataset.
+
     Parameters
     ----------
     dataset : gdbn.datasets.storage.Dataset
@@ -129,7 +133,8 @@ def shard_tasks(dataset: Any, **params: Any) -> list[dict[str, Any]]:
     -------
     list of dict
     """
-    return [{"path": str(dataset.path), "shard": i, **params} for i in range(dataset.n_shards)]
+    path = str(Path(dataset.path).resolve())
+    return [{"path": path, "shard": i, **params} for i in range(dataset.n_shards)]
 
 
 def fold_shards(
@@ -271,7 +276,6 @@ def read_training_config(path: Any) -> dict[str, dict[str, Any]]:
     """
     import json
     import tomllib
-    from pathlib import Path
 
     path = Path(path)
     try:

@@ -87,7 +87,8 @@ def _value(task):
 
 def test_shard_tasks_are_small_dicts(dataset_dir):
     tasks = shard_tasks(load_dataset(dataset_dir), k=3)
-    assert tasks == [{"path": str(dataset_dir), "shard": i, "k": 3} for i in range(3)]
+    path = str(dataset_dir.resolve())
+    assert tasks == [{"path": path, "shard": i, "k": 3} for i in range(3)]
 
 
 # ----------------------------------------------------- sums and samples

@@ -42,7 +42,7 @@ from gdbn.models.signal.streaming import (
     statistics_shard,
     vocabulary_shard,
 )
-from gdbn.models.training import fold_shards
+from gdbn.models.training import fold_shards, shard_tasks
 
 __all__ = ["SignalDictionary"]
 
@@ -274,10 +274,9 @@ class SignalDictionary(SignalJammerGDBN):
         )
         self.step_m_ = float(step_m)
         tasks = [
-            {"path": str(dataset.path), "shard": i,
-             "train": np.intersect1d(ids, train_ids).tolist(),
+            {**task, "train": np.intersect1d(ids, train_ids).tolist(),
              "calibration": np.intersect1d(ids, cal_ids).tolist()}
-            for i, ids in enumerate(shards)
+            for task, ids in zip(shard_tasks(dataset), shards, strict=True)
         ]
         self.gdbn_, nominal = self._fit_shards(tasks, shard_map)
         self.fit_seconds_ = time.perf_counter() - t0
