@@ -63,6 +63,7 @@ from gdbn.datasets.storage import (
     DatasetWriteError,
     shard_name,
 )
+from gdbn.datasets.world import World, load_world
 from gdbn.datasets.writer import (
     _atomic_write_bytes,
     _check_output_dir,
@@ -111,7 +112,8 @@ def _scenario_defaults() -> dict[str, Any]:
     return {
         name: p.default
         for name, p in params.items()
-        if p.kind is inspect.Parameter.KEYWORD_ONLY and name != "name"
+        # the world is recorded on its own (config["world"]), never as an option
+        if p.kind is inspect.Parameter.KEYWORD_ONLY and name not in ("name", "world")
     }
 
 
@@ -121,18 +123,53 @@ def _jsonable(value: Any) -> Any:
 
 def _make_config(
     missions: int,
-    regions: int,
-    jammers: int,
+    regions: int | None,
+    jammers: int | None,
     seed: int,
     shard_size: int,
     scenario_options: dict[str, Any] | None,
+    world: World | None = None,
 ) -> dict[str, Any]:
+    """Return the generation config recorded in the manifest and in every shard.
+
+    A world other than the paper's is recorded as ``config["world"]`` (with
+    its counts set to ``regions`` and ``jammers``) in place of the scenario
+    options; the paper's world, and no world, give the config of before
+    worlds existed, so their datasets are byte-identical.
+    """
+    from gdbn.datasets.world import PAPER_WORLD
+
     integer = numbers.Integral
+    base = PAPER_WORLD if world is None else world
+    regions = base.targets.count if regions is None else regions
+    jammers = base.jammers.count if jammers is None else jammers
     missions = int(check_scalar(missions, "missions", integer, low=1, high=MAX_MISSIONS))
     regions = int(check_scalar(regions, "regions", integer, low=1, high=200))
     jammers = int(check_scalar(jammers, "jammers", integer, low=0, high=50))
     seed = int(check_scalar(seed, "seed", integer, low=0, high=2**63 - 1))
     shard_size = int(check_scalar(shard_size, "shard_size", integer, low=1))
+    config: dict[str, Any] = {
+        "missions": missions,
+        "regions": regions,
+        "jammers": jammers,
+        "seed": seed,
+        "shard_size": shard_size,
+        "hypotheses": [0, 1],
+    }
+    if world is not None and scenario_options:
+        raise ValueError(
+            f"scenario_options: give either a world or scenario options, not both (the world "
+            f"holds them), got options {sorted(scenario_options)}"
+        )
+    if world is not None and not world.is_paper_world():
+        config["world"] = world.with_counts(regions, jammers).to_dict()
+        return config
+    config["scenario"] = _scenario_options(scenario_options)
+    return config
+
+
+def _scenario_options(scenario_options: dict[str, Any] | None) -> dict[str, Any]:
+    """Return the keyword options of ``random_scenario`` as JSON, defaults filled in."""
     defaults = _scenario_defaults()
     options = dict(scenario_options or {})
     unknown = sorted(set(options) - set(defaults))
@@ -141,18 +178,9 @@ def _make_config(
             f"scenario_options: unknown option(s) {unknown}; expected some of {sorted(defaults)}"
         )
     try:
-        scenario = _jsonable({**defaults, **options})
+        return _jsonable({**defaults, **options})
     except TypeError as exc:
         raise ValueError(f"scenario_options must be JSON-compatible: {exc}") from None
-    return {
-        "missions": missions,
-        "regions": regions,
-        "jammers": jammers,
-        "seed": seed,
-        "shard_size": shard_size,
-        "hypotheses": [0, 1],
-        "scenario": scenario,
-    }
 
 
 def _fingerprint(config: dict[str, Any]) -> str:
@@ -268,8 +296,8 @@ def generate(
     out_dir: str | os.PathLike[str],
     *,
     missions: int,
-    regions: int,
-    jammers: int,
+    regions: int | None = None,
+    jammers: int | None = None,
     seed: int,
     shard_size: int = DEFAULT_SHARD_SIZE,
     workers: int | None = None,
@@ -278,6 +306,7 @@ def generate(
     progress: bool | None = None,
     retries: int = 2,
     scenario_options: dict[str, Any] | None = None,
+    world: World | None = None,
 ) -> GenerateReport:
     """Generate (or resume) a demonstration dataset and report what was done.
 
@@ -288,7 +317,7 @@ def generate(
     GenerateReport
     """
     t0 = time.perf_counter()
-    config = _make_config(missions, regions, jammers, seed, shard_size, scenario_options)
+    config = _make_config(missions, regions, jammers, seed, shard_size, scenario_options, world)
     fingerprint = _fingerprint(config)
     root = Path(out_dir)
     _check_output_dir(root, fingerprint)
@@ -421,8 +450,8 @@ def generate_dataset(
     out_dir: str | os.PathLike[str],
     *,
     missions: int,
-    regions: int,
-    jammers: int,
+    regions: int | None = None,
+    jammers: int | None = None,
     seed: int,
     shard_size: int = DEFAULT_SHARD_SIZE,
     workers: int | None = None,
@@ -431,6 +460,7 @@ def generate_dataset(
     progress: bool | None = None,
     retries: int = 2,
     scenario_options: dict[str, Any] | None = None,
+    world: World | None = None,
 ) -> Path:
     """Write the demonstration datasets D0/D1 (both hypotheses of K missions) to ``out_dir``.
 
@@ -443,11 +473,13 @@ def generate_dataset(
         Dataset directory (created if needed).
     missions : int
         Number of missions K.
-    regions : int
-        Target regions per mission N.
-    jammers : int
+    regions : int or None
+        Target regions per mission N; None: the world's ``targets.count``
+        (10 in the paper's world).
+    jammers : int or None
         Jammers per mission J (a crowded layout may place fewer; see
-        :func:`gdbn.datasets.generator.random_scenario`).
+        :func:`gdbn.datasets.generator.random_scenario`); None: the world's
+        ``jammers.count`` (3 in the paper's world).
     seed : int
         Dataset seed; mission ``i`` uses child ``i`` of ``SeedSequence(seed)``.
     shard_size : int
@@ -466,6 +498,12 @@ def generate_dataset(
     scenario_options : dict, optional
         Keyword options of :func:`~gdbn.datasets.generator.random_scenario`
         (``jitter_m``, ``power_choices_w``, ...); recorded in the manifest.
+        Not with ``world``.
+    world : World, optional
+        The world the missions are drawn from (:mod:`gdbn.datasets.world`);
+        None: the paper's. A world other than the paper's is recorded in the
+        manifest's ``config["world"]`` (and so in every model trained on the
+        dataset); the paper's world gives the same bytes as None.
 
     Returns
     -------
@@ -482,18 +520,9 @@ def generate_dataset(
         If a shard's worker process died more than ``retries + 1`` times.
     """
     report = generate(
-        out_dir,
-        missions=missions,
-        regions=regions,
-        jammers=jammers,
-        seed=seed,
-        shard_size=shard_size,
-        workers=workers,
-        scheduler=scheduler,
-        executor=executor,
-        progress=progress,
-        retries=retries,
-        scenario_options=scenario_options,
+        out_dir, missions=missions, regions=regions, jammers=jammers, seed=seed,
+        shard_size=shard_size, workers=workers, scheduler=scheduler, executor=executor,
+        progress=progress, retries=retries, scenario_options=scenario_options, world=world,
     )
     log.info("generate: %s", report.summary())
     return report.out_dir
@@ -506,8 +535,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         description="Write the demonstration datasets D0/D1 (sharded Parquet + manifest.json).",
     )
     parser.add_argument("--missions", type=int, required=True, help="number of missions K")
-    parser.add_argument("--regions", type=int, default=10, help="target regions per mission N")
-    parser.add_argument("--jammers", type=int, default=3, help="jammers per mission J")
+    parser.add_argument("--regions", type=int, default=None, help="regions per mission N")
+    parser.add_argument("--jammers", type=int, default=None, help="jammers per mission J")
+    parser.add_argument("--world", default=None, help="world file (default: the paper's)")
     parser.add_argument("--seed", type=int, default=0, help="dataset seed")
     parser.add_argument("--out", required=True, help="output directory")
     parser.add_argument("--shard-size", type=int, default=DEFAULT_SHARD_SIZE)
@@ -517,6 +547,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None)
     args = parser.parse_args(argv)
     try:
+        world = None if args.world is None else load_world(args.world)
         report = generate(
             args.out,
             missions=args.missions,
@@ -527,6 +558,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             workers=args.workers,
             scheduler=args.scheduler,
             progress=args.progress,
+            world=world,
         )
     except (DatasetError, DatasetWriteError, ValueError, ImportError, ConnectionError) as exc:
         print(f"error: {exc}", file=sys.stderr)

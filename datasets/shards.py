@@ -290,17 +290,15 @@ def shard_tables(
     steps : pyarrow.Table, one row per trajectory point per hypothesis
     """
     from gdbn.datasets.expert import expert_demonstrations
-    from gdbn.datasets.generator import random_scenario
 
+    draw = _mission_drawer(config)
     timings = {} if timings is None else timings
     rows: list[dict[str, Any]] = []
     steps: list[dict[str, np.ndarray]] = []
     for mission_id in range(start, stop):
         t0 = time.perf_counter()
         seed = mission_seed(config["seed"], mission_id)
-        scenario = random_scenario(
-            config["regions"], config["jammers"], seed, **_scenario_kwargs(config)
-        )
+        scenario = draw(seed)
         t1 = time.perf_counter()
         demos = sorted(expert_demonstrations(scenario), key=lambda d: int(d.hypothesis))
         t2 = time.perf_counter()
@@ -322,6 +320,20 @@ def shard_tables(
     )
     timings["tables_s"] = timings.get("tables_s", 0.0) + time.perf_counter() - t3
     return missions, steps_table
+
+
+def _mission_drawer(config: dict[str, Any]):
+    """Return ``seed -> Scenario`` for the config's world (or scenario options)."""
+    from gdbn.datasets.generator import random_scenario, scenario_from_world
+
+    n_regions, n_jammers = config["regions"], config["jammers"]
+    if "world" in config:
+        from gdbn.datasets.world import parse_world
+
+        world = parse_world(config["world"], source="config.world")
+        return lambda seed: scenario_from_world(world, n_regions, n_jammers, seed)
+    kwargs = _scenario_kwargs(config)
+    return lambda seed: random_scenario(n_regions, n_jammers, seed, **kwargs)
 
 
 def _scenario_kwargs(config: dict[str, Any]) -> dict[str, Any]:

@@ -1492,3 +1492,208 @@ def test_fly_with_a_bundle_naming_a_nul_arrays_file_exits_2(tmp_path):
     if result.exception is not None and not isinstance(result.exception, SystemExit):
         raise result.exception
     assert_usage_error(result, "--model")
+
+
+# ---------------------------------------------------------------------------
+# World files (issue 12): a valid world, mutated in known-invalid ways, read by
+# `gdbn generate --world` and `gdbn scenario random --world`
+
+from gdbn.datasets.world import PAPER_WORLD, JammerPrior, TargetPrior, World  # noqa: E402
+
+WORLD_BASES = [
+    PAPER_WORLD.to_dict(),
+    World.model_validate(
+        {"schema": 1, "channel": {"jamming": "physical", "sinr_min_db": 12.0},
+         "targets": {"count": 4, "appear_fraction": 0.25},
+         "jammers": {"count": 2, "power_w": [0.003], "radius_m": [30.0, 70.0],
+                     "placement": "uniform", "speed_mps": [0.5, 2.0],
+                     "active_from_fraction": [0.1, 0.5]}}
+    ).to_dict(),
+]
+WORLD_CONTAINERS = {
+    (): _keys(World),
+    ("uav",): _keys(UavConfig),
+    ("base_station",): _keys(BaseStationConfig),
+    ("channel",): _keys(ChannelConfig),
+    ("channel", "los"): _keys(FixedLos),
+    ("objective",): _keys(ObjectiveConfig),
+    ("targets",): _keys(TargetPrior),
+    ("jammers",): _keys(JammerPrior),
+}
+WORLD_LEAVES = {
+    **{path: kind for path, kind in LEAVES.items() if path[0] not in ("name", "seed")},
+    ("targets", "count"): "regions",
+    ("targets", "edge_margin_m"): "nonneg",
+    ("targets", "min_separation_m"): "nonneg",
+    ("targets", "appear_fraction"): "probability",
+    ("jammers", "count"): "jammer_count",
+    ("jammers", "power_w"): "types",
+    ("jammers", "radius_m"): "types",
+    ("jammers", "placement"): "placement",
+    ("jammers", "jitter_m"): "nonneg",
+    ("jammers", "speed_mps"): "speed_range",
+    ("jammers", "active_from_fraction"): "fraction_range",
+}
+
+
+def bad_world_values(kind: str, toml: bool) -> st.SearchStrategy[Any]:
+    """Values invalid at a world leaf of ``kind`` whatever the rest of the world."""
+    wrong = wrong_scalars(toml)
+    not_list = st.one_of(text(), st.floats(), st.booleans(), *([] if toml else [st.none()]))
+    if kind in ("regions", "jammer_count"):
+        high = 200 if kind == "regions" else 50
+        low = st.integers(-10**6, 0) if kind == "regions" else st.integers(-10**6, -1)
+        return st.one_of(wrong_scalars(toml), st.floats(), low, st.integers(high + 1, 10**6))
+    if kind == "types":
+        bad = bad_values("positive", toml)
+        return st.one_of(
+            not_list,
+            st.just([]),  # at least one type
+            st.lists(st.just(1.0), min_size=101, max_size=120),  # at most 100 types
+            st.tuples(st.lists(st.floats(0.1, 10.0), max_size=3), bad).map(lambda t: [*t[0], t[1]]),
+        )
+    if kind == "placement":
+        return st.one_of(
+            text().filter(lambda s: s not in ("on_tour", "uniform")), st.integers(), st.booleans()
+        )
+    if kind in ("speed_range", "fraction_range"):
+        element = "nonneg" if kind == "speed_range" else "probability"
+        bad = bad_values(element, toml)
+        good = st.floats(0.0, 0.5)
+        return st.one_of(
+            not_list,
+            st.lists(good, max_size=5).filter(lambda xs: len(xs) != 2),
+            st.tuples(bad, good).map(list),
+            st.tuples(good, bad).map(list),
+        )
+    return bad_values(kind, toml)
+
+
+@st.composite
+def world_field_mutation(draw, base: dict, toml: bool, taken: list[tuple]):
+    """One schema-level mutation of world ``base`` in place; returns the problem line it raises."""
+
+    def free(path: tuple) -> bool:
+        return all(path[: len(t)] != t and t[: len(path)] != path for t in taken)
+
+    if draw(st.integers(0, 3)) == 0:
+        container = draw(st.sampled_from(sorted(WORLD_CONTAINERS, key=str)))
+        key = draw(text(15, 1).filter(
+            lambda k: k not in WORLD_CONTAINERS[container] and k != "schema_"))
+        path = (*container, key)
+        if not free(path):
+            return None
+        get_in(base, container)[key] = draw(st.one_of(FINITE, text(), st.booleans()))
+        taken.append(path)
+        return f"{problem(path)}: unknown key"
+    path = draw(st.sampled_from([p for p in sorted(WORLD_LEAVES, key=str) if free(p)]))
+    set_in(base, path, draw(bad_world_values(WORLD_LEAVES[path], toml)))
+    taken.append(path)
+    return problem(path)
+
+
+WORLD_SCHEMA_CASES = ["fields"] * 4 + ["schema", "order", "late", "outside", "margin", "step"]
+WORLD_FILE_CASES = ["utf8", "truncated", "deep", "root", "blank", "extension"]
+
+
+@st.composite
+def bad_world_files(draw, cases: list[str]):
+    """(file name, raw bytes, fields the message must name) of a known-invalid world file."""
+    fmt = draw(st.sampled_from(["json", "toml"]))
+    toml = fmt == "toml"
+    name = f"world.{fmt}"
+    data = json.loads(json.dumps(draw(st.sampled_from(WORLD_BASES))))
+    width, height = data["area_m"]
+    case = draw(st.sampled_from(cases))
+    event(f"world {fmt}: {case}")
+    if case == "fields":
+        taken: list[tuple] = []
+        expected = [draw(world_field_mutation(data, toml, taken))
+                    for _ in range(draw(st.integers(1, 3)))]
+        return name, serialise(data, fmt), [e for e in expected if e]
+    if case == "schema":
+        if draw(st.booleans()):
+            del data["schema"]
+            return name, serialise(data, fmt), ["  - schema: missing"]
+        data["schema"] = draw(bad_values("schema", toml))
+        return name, serialise(data, fmt), ["  - schema: unsupported version"]
+    if case == "order":  # a range [lo, hi] with lo > hi
+        key = draw(st.sampled_from(["speed_mps", "active_from_fraction"]))
+        hi = draw(st.floats(0.0, 0.9))
+        data["jammers"][key] = [draw(st.floats(hi, 0.95, exclude_min=True)), hi]
+        return name, serialise(data, fmt), [f"  - jammers.{key}: expected [lo, hi]"]
+    if case == "late":  # a jammer that never switches on
+        data["jammers"]["active_from_fraction"] = [0.0, 1.0]
+        return name, serialise(data, fmt), ["  - jammers.active_from_fraction: the upper end"]
+    if case == "outside":
+        path = draw(st.sampled_from([("base_station", "position"), ("uav", "start")]))
+        set_in(data, path, out_of_area(draw, width, height))
+        return name, serialise(data, fmt), [f"{problem(path)}: position"]
+    if case == "margin":
+        data["targets"]["edge_margin_m"] = draw(st.floats(0.5 * min(width, height), 1e300))
+        return name, serialise(data, fmt), ["  - targets.edge_margin_m: must be below half"]
+    if case == "step":
+        data["uav"]["step_m"] = draw(
+            st.floats(min_value=0.5 * min(width, height), max_value=1e300, exclude_min=True)
+        )
+        return name, serialise(data, fmt), ["  - uav.step_m: must be at most half"]
+    if case == "utf8":
+        raw = serialise(data, fmt)
+        at = draw(st.integers(0, len(raw)))
+        bad = draw(st.sampled_from([b"\xff", b"\x80", b"\xc3(", b"\xed\xa0\x80"]))
+        return name, raw[:at] + bad + raw[at:], ["  - <file>: not valid UTF-8"]
+    if case == "truncated":
+        raw = serialise(data, fmt)
+        if fmt == "json":
+            at = draw(st.integers(0, len(raw) - 1))
+        else:
+            at = draw(st.sampled_from([i + 3 for i in range(len(raw)) if raw[i:i + 3] == b" = "]))
+        return name, raw[:at], ["  - <file>: invalid"]
+    if case == "deep":
+        depth = draw(st.one_of(st.integers(1, 2000), DEPTHS))
+        path = draw(st.sampled_from(sorted(WORLD_LEAVES, key=str)))
+        set_in(data, path, DEEP_PLACEHOLDER)
+        raw = serialise(data, fmt).replace(
+            f'"{DEEP_PLACEHOLDER}"'.encode(), ("[" * depth + "]" * depth).encode()
+        )
+        return name, raw, [(problem(path), "  - <file>: nesting too deep",
+                            "  - <root>: nesting too deep")]
+    if case == "root":
+        value = draw(st.one_of(st.lists(st.integers(), max_size=3), st.integers(), text()))
+        return "world.json", json.dumps(value).encode(), ["  - <root>: expected a table/object"]
+    if case == "blank":
+        raw = draw(st.sampled_from([b"", b" ", b"\n\n"]))
+        return name, raw, ["  - <file>: invalid JSON" if fmt == "json" else "  - schema: missing"]
+    if case == "extension":
+        suffix = draw(st.sampled_from(["", ".yaml", ".txt", ".jsn", ".tom"]))
+        return f"world{suffix}", serialise(data, fmt), ["  - <file>: unknown extension"]
+    raise AssertionError(case)
+
+
+@pytest.mark.parametrize("cases", [WORLD_SCHEMA_CASES, WORLD_FILE_CASES], ids=["schema", "file"])
+@FUZZ
+@given(data=st.data())
+def test_bad_world_files_exit_2_naming_the_field(cases, data):
+    # 2 x 500 cases: each one a world file known to be invalid, read by one of
+    # the two commands that take --world; nothing may be written to --out
+    name, raw, expected = data.draw(bad_world_files(cases))
+    command = data.draw(st.sampled_from(["generate", "scenario"]))
+    with workdir() as root:
+        world = write_case(root, name, raw)
+        if command == "generate":
+            args = ["generate", "--missions", 1, "--workers", 1, "--out", root / "data"]
+        else:
+            args = ["scenario", "random", "--out", root / "s.json"]
+        result = invoke(*args, "--world", world)
+        assert tree(root) == {name}
+    assert_usage_error(result, "--world", *expected)
+
+
+def test_the_mutated_worlds_start_valid():
+    # every problem a world case reports is one its mutation made
+    with workdir() as root:
+        for i, base in enumerate(WORLD_BASES):
+            for fmt in ("json", "toml"):
+                world = write_case(root, f"w{i}.{fmt}", serialise(base, fmt))
+                result = invoke("scenario", "random", "--world", world, "--out", root / "s.json")
+                assert result.exit_code == 0, result.output

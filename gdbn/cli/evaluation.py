@@ -14,6 +14,7 @@ from gdbn.cli._common import (
     check_job_options,
     fail,
 )
+from gdbn.cli._world import ALLOW_MISMATCH_OPTION, check_model_world
 
 
 @app.command("evaluate")
@@ -32,8 +33,16 @@ def evaluate(
         str | None, typer.Option(help="Dask scheduler address (needs the [dask] extra).")
     ] = None,
     progress: Annotated[bool | None, PROGRESS_OPTION] = None,
+    allow_world_mismatch: Annotated[bool, ALLOW_MISMATCH_OPTION] = False,
 ) -> None:
-    """Fly an evaluation suite (expert, bai, Q-learning) and write results, summary, figures."""
+    """Fly an evaluation suite (expert, bai, Q-learning) and write results, summary, figures.
+
+    Before any flight, every scenario the suite flies with bai (its generator
+    points draw from the paper's world) is compared with the world the model
+    was trained in; a difference in the channel or the jammer model exits 2
+    naming each field, unless ``--allow-world-mismatch``: then the flights run
+    and OUT/world_mismatch.json lists the differences.
+    """
     check_job_options(workers, scheduler, out)
     if model is not None and not model.is_dir():
         fail(f"--model: expected a model bundle directory, got {str(model)!r}")
@@ -48,6 +57,10 @@ def evaluate(
     if "bai" in loaded.policies and model is None:
         fail("--model: required, the suite flies 'bai' (a bundle written by `gdbn train`)")
 
+    warnings = []
+    if "bai" in loaded.policies and model is not None:
+        warnings = _check_suite_world(loaded, model, allow_world_mismatch)
+
     from gdbn.inference.evaluation import evaluate as run_evaluation
 
     with batch_job_errors(out, scheduler):
@@ -56,6 +69,8 @@ def evaluate(
                                     scheduler=scheduler, progress=progress)
         except EvaluationError as exc:
             fail(str(exc))
+    if warnings:
+        _write_world_warnings(report.out_dir, warnings)
     typer.echo(
         f"{report.flights} flights ({report.flown} flown, {report.skipped} resumed from disk) "
         f"in {report.seconds:.1f} s -> {report.out_dir}"
@@ -65,3 +80,39 @@ def evaluate(
         missed = sum(not c["passed"] for c in report.checks)
         typer.echo(f"{len(report.checks) - missed} of {len(report.checks)} checks hold")
 
+
+
+def _check_suite_world(suite, model: Path, allow: bool) -> list[str]:
+    """Compare the model's training world with every scenario the suite flies bai on."""
+    from gdbn.bundle import BundleError
+    from gdbn.datasets.scenario import ScenarioError, load_scenario
+    from gdbn.datasets.world import PAPER_WORLD
+    from gdbn.models.world import WorldModel
+
+    try:
+        world_model = WorldModel.load(model)
+    except BundleError as exc:
+        fail(f"--model: {exc}")
+    flown = []
+    for point in suite.points:
+        if point.files is None:
+            # the suite's generator points draw from the paper's world
+            flown.append((f"point {point.name}", PAPER_WORLD))
+            continue
+        for name in point.files:
+            try:
+                scenario = load_scenario(Path(suite.base_dir) / name)
+            except ScenarioError:
+                continue  # the evaluation reports the bad file itself
+            flown.append((f"point {point.name}, {name}", scenario))
+    return check_model_world(world_model, flown, allow, what="suite")
+
+
+def _write_world_warnings(out: Path, warnings: list[str]) -> None:
+    """Record the differences an --allow-world-mismatch evaluation flew through."""
+    import json
+
+    from gdbn.datasets.scenario import atomic_write_text
+
+    document = {"allow_world_mismatch": True, "warnings": warnings}
+    atomic_write_text(out / "world_mismatch.json", json.dumps(document, indent=2) + "\n")

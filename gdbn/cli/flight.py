@@ -17,6 +17,7 @@ from gdbn.cli._common import (
     fail,
     strict_json,
 )
+from gdbn.cli._world import ALLOW_MISMATCH_OPTION, check_model_world
 
 POLICIES = ("bai", "expert", "unaware", "qlearning", "qlearning_insitu")
 
@@ -31,8 +32,16 @@ def fly(
     model: Annotated[
         Path | None, typer.Option(help="World-model bundle (required for --policy bai).")
     ] = None,
+    allow_world_mismatch: Annotated[bool, ALLOW_MISMATCH_OPTION] = False,
 ) -> None:
-    """Fly one mission with a policy and write its run record (schema 1)."""
+    """Fly one mission with a policy and write its run record (schema 1).
+
+    With ``--policy bai`` a scenario whose channel or jammer model differs
+    from the world the model was trained in is refused (exit 2, every
+    differing field named with its trained and scenario values);
+    ``--allow-world-mismatch`` flies it anyway and the run record carries the
+    differences in ``extra["warnings"]``.
+    """
     from gdbn.datasets.scenario import ScenarioError, load_scenario
 
     if policy not in POLICIES:
@@ -61,7 +70,10 @@ def fly(
             fail(f"--model: {exc}")
         except RecursionError:
             fail(f"--model: manifest.json in {str(model)!r} is nested too deep")
+        warnings = check_model_world(world, [sc], allow_world_mismatch)
         record = ActiveInferenceAgent(world, seed=seed).fly(sc)
+        if warnings:
+            record.extra["warnings"] = warnings
     elif policy in ("qlearning", "qlearning_insitu"):
         from gdbn.inference.qlearning import fly_qlearning
 

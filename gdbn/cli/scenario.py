@@ -13,24 +13,32 @@ from gdbn.cli._common import (
     fail,
     scenario_app,
 )
+from gdbn.cli._world import WORLD_OPTION, load_world_option
 
 
 @scenario_app.command("random")
 def scenario_random(
-    regions: Annotated[int, typer.Option(help="Number of target regions N (1-200).")] = 10,
-    jammers: Annotated[int, typer.Option(help="Number of jammers J (0-50).")] = 3,
+    regions: Annotated[
+        int | None, typer.Option(help="Number of target regions N (1-200; default: the world's).")
+    ] = None,
+    jammers: Annotated[
+        int | None, typer.Option(help="Number of jammers J (0-50; default: the world's).")
+    ] = None,
     seed: Annotated[int, typer.Option(help="Seed (>= 0).")] = 0,
     out: Annotated[Path, typer.Option(help="Output file (.json or .toml).")] = Path(
         "scenario.json"
     ),
+    world: Annotated[Path | None, WORLD_OPTION] = None,
 ) -> None:
-    """Write a random scenario of the paper's setup (Section IV-A)."""
-    from gdbn.datasets.generator import random_scenario
+    """Write a random scenario of a world (default: the paper's setup, Section IV-A)."""
+    from gdbn.datasets.generator import scenario_from_world
     from gdbn.datasets.scenario import ScenarioError, save_scenario
+    from gdbn.datasets.world import PAPER_WORLD
 
     check_out_file(out, (".json", ".toml"))
+    loaded = load_world_option(world) or PAPER_WORLD
     try:
-        scenario = random_scenario(regions, jammers, seed)
+        scenario = scenario_from_world(loaded, regions, jammers, seed)
     except (ValueError, ScenarioError) as exc:
         fail(str(exc))
     try:
