@@ -152,6 +152,6 @@ def world_differences(
     return diffs + _scenario_jammer_differences(old, flown)
 
 
-def format_differences(diffs: list[tuple[str, Any, Any]]) -> str:
-    """One line per difference: ``field: trained OLD, scenario NEW``."""
-    return "\n".join(f"  {field}: trained {old!r}, scenario {new!r}" for field, old, new in diffs)
+def format_differences(diffs: list[tuple[str, Any, Any]], what: str = "scenario") -> str:
+    """Return one line per difference: ``  field: trained OLD, scenario NEW``."""
+    return "\n".join(f"  {field}: trained {old!r}, {what} {new!r}" for field, old, new in diffs)

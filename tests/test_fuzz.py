@@ -1538,7 +1538,6 @@ WORLD_LEAVES = {
 
 def bad_world_values(kind: str, toml: bool) -> st.SearchStrategy[Any]:
     """Values invalid at a world leaf of ``kind`` whatever the rest of the world."""
-    wrong = wrong_scalars(toml)
     not_list = st.one_of(text(), st.floats(), st.booleans(), *([] if toml else [st.none()]))
     if kind in ("regions", "jammer_count"):
         high = 200 if kind == "regions" else 50

@@ -78,7 +78,7 @@ def check_model_world(model, flown: list, allow: bool, what: str = "scenario") -
         where = f" ({label})" if label else ""
         warnings += [f"world mismatch{where}: {f}: trained {o!r}, {what} {n!r}"
                      for f, o, n in diffs]
-        blocks.append(f"{label or what}:\n{format_differences(diffs)}")
+        blocks.append(f"{label or what}:\n{format_differences(diffs, what)}")
     if blocks and not allow:
         fail(
             f"--model: the {what} differs from the world the model was trained in "
