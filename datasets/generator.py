@@ -22,7 +22,7 @@ import numpy as np
 
 from gdbn.datasets.scenario import BaseStationConfig, Scenario, UavConfig, parse_scenario
 from gdbn.datasets.tour import distance_matrix, solve_tour
-from gdbn.datasets.world import JammerPrior, TargetPrior, World
+from gdbn.datasets.world import PAPER_WORLD, JammerPrior, TargetPrior, World
 
 __all__ = [
     "DEFAULT_POWERS_W",
@@ -133,6 +133,13 @@ def _options_world(
     min_separation_m,
 ) -> World:
     """Return the world that :func:`random_scenario`'s keyword options describe."""
+    given = {
+        "area_m": area_m, "altitude_m": altitude_m, "jitter_m": jitter_m,
+        "power_choices_w": power_choices_w, "radius_choices_m": radius_choices_m,
+        "edge_margin_m": edge_margin_m, "min_separation_m": min_separation_m,
+    }
+    if all(_as_tuple(v) == _OPTION_DEFAULTS[k] for k, v in given.items()):
+        return PAPER_WORLD  # the usual call: no world to build
     width, height = map(float, area_m)
     return World(
         area_m=(width, height),

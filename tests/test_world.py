@@ -116,6 +116,22 @@ def test_the_paper_world_draws_the_scenarios_of_before_worlds(n, j, seed):
     assert {jm.power_w for jm in small.jammers} <= {0.3}
 
 
+def test_the_default_options_describe_the_paper_world():
+    from gdbn.datasets.scenario import BaseStationConfig, UavConfig
+    from gdbn.datasets.world import JammerPrior, TargetPrior
+
+    built = World(
+        area_m=(1000.0, 1000.0), uav=UavConfig(altitude_m=200.0),
+        base_station=BaseStationConfig(position=(500.0, 0.0), power_w=1.0),
+        targets=TargetPrior(edge_margin_m=50.0, min_separation_m=40.0),
+        jammers=JammerPrior(power_w=[0.2, 0.5, 1.0], radius_m=[50.0], jitter_m=30.0),
+    )
+    assert built == PAPER_WORLD
+    # ints and lists are the same options as the defaults' floats and tuples
+    assert random_scenario(4, 2, 1, area_m=[1000, 1000], radius_choices_m=[50]).to_dict() == \
+        scenario_from_world(built, 4, 2, 1).to_dict()
+
+
 def test_a_world_and_the_options_are_exclusive():
     with pytest.raises(ValueError, match=r"random_scenario: give either world or the options"):
         random_scenario(3, 1, 0, world=PAPER_WORLD, jitter_m=5.0)
