@@ -192,3 +192,21 @@ def test_a_model_of_the_papers_world_flies_paper_scenarios_without_a_word(tmp_pa
 
     assert check_model_world(Bundle(), [random_scenario(3, 1, 0)], allow=False) == []
     assert check_model_world(Bundle(), [("p", PAPER_WORLD)], allow=False) == []
+
+
+def test_a_dynamic_worlds_dataset_carries_its_dynamics(tmp_path):
+    w = tmp_path / "dyn.toml"
+    save_world(parse_world({
+        "schema": 1, "targets": {"count": 6, "appear_fraction": 0.5},
+        "jammers": {"count": 2, "placement": "uniform", "speed_mps": [0.5, 1.5],
+                    "active_from_fraction": [0.1, 0.4]},
+    }), w)
+    r = invoke("generate", "--world", w, "--missions", 2, "--workers", 1, "--no-progress",
+               "--out", tmp_path / "data")
+    assert r.exit_code == 0, r.output
+    for m in pq.read_table(tmp_path / "data" / "missions").to_pylist():
+        s = json.loads(m["scenario_json"])
+        assert sum(t["appear_step"] > 0 for t in s["targets"]) == 3
+        for j in s["jammers"]:
+            assert 0.5 - 1e-9 <= math.hypot(*j["velocity_mps"]) <= 1.5 + 1e-9
+            assert j["active_from_step"] > 0
