@@ -53,13 +53,8 @@ REGIONS, JAMMERS, SEED, SHARD_SIZE, GEN_WORKERS, TRAIN_WORKERS = 10, 3, 2024, 25
 RSS_LIMIT_BYTES = 1.5e9  # the requirement: 1.5 GB at every K
 FLAT_TARGET = 1.2  # the target: max / min peak RSS over K
 # manifest.json fields (paths into its JSON) that differ between runs of the
-# same fit: wall times, and the record of how the job ran (workers, scheduler).
-VOLATILE = (
-    ("meta", "training", "fit_seconds"),
-    ("meta", "training", "workers"),
-    ("meta", "training", "scheduler"),
-    ("meta", "training", "engine"),
-)
+# same fit: the wall times only (the manifest records no engine or worker count).
+VOLATILE = (("meta", "training", "fit_seconds"),)
 # Runs a command, then writes its wall time, exit code and the peak RSS of its
 # largest process (ru_maxrss of the waited-for children, KiB on Linux) as JSON.
 _WRAPPER = """

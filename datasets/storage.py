@@ -53,6 +53,7 @@ hypothesis ``h`` the region ``h{h}_order`` flown, the eq. (7) ``h{h}_tour``,
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 from collections.abc import Iterator, Sequence
@@ -473,6 +474,23 @@ class Dataset:
                 "fraction_feasible": float(np.mean(m.column(f"h{h}_feasible").to_numpy())),
             }
         return out
+
+
+def open_for_shards(path: str | os.PathLike[str]) -> Dataset:
+    """Open a dataset for shard tasks: once per process and manifest version, no checksums.
+
+    A streaming fit sends each worker only the dataset's path; opening it per
+    task would stat every shard file per task (shards^2 stats). The caller
+    verified the checksums with :func:`load_dataset`; presence and sizes are
+    still checked here, and a rewritten manifest (new mtime) opens afresh.
+    """
+    root = Path(path)
+    return _open_cached(str(root), (root / MANIFEST_NAME).stat().st_mtime_ns)
+
+
+@functools.lru_cache(maxsize=4)
+def _open_cached(path: str, manifest_mtime_ns: int) -> Dataset:
+    return load_dataset(path, verify=False)
 
 
 def load_dataset(path: str | os.PathLike[str], *, verify: bool = True) -> Dataset:

@@ -17,7 +17,6 @@ Krayani et al., Section III-B and Fig. 4.
 
 from __future__ import annotations
 
-import inspect
 import os
 import time
 from dataclasses import dataclass, field
@@ -33,13 +32,6 @@ __all__ = ["DICTIONARIES", "WORLD_MODEL_KIND", "WorldModel"]
 
 WORLD_MODEL_KIND = "gdbn-world-model"
 _PARTS = DICTIONARIES
-
-
-def _fit_part(part: Any, dataset: Any, shard_map: Any) -> Any:
-    # A dictionary whose fit_dataset does not stream yet takes no shard map.
-    if "shard_map" in inspect.signature(part.fit_dataset).parameters:
-        return part.fit_dataset(dataset, shard_map=shard_map)
-    return part.fit_dataset(dataset)
 
 
 @dataclass
@@ -115,7 +107,7 @@ class WorldModel:
             say(f"fitting the {name} dictionary")
             t0 = time.perf_counter()
             kwargs = {"random_state": random_state, **options.get(name, {})}
-            parts[name] = _fit_part(klass(**kwargs), dataset, shard_map)
+            parts[name] = klass(**kwargs).fit_dataset(dataset, shard_map=shard_map)
             timings[f"{name}_s"] = round(time.perf_counter() - t0, 3)
         manifest_path = Path(dataset.path) / "manifest.json"
         training = {

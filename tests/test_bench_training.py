@@ -37,9 +37,9 @@ def _bundle(path, manifest, arrays=b"\x00" * 8):
 
 
 def test_bundle_digest_ignores_only_the_volatile_fields(tmp_path):
-    meta = {"training": {"dataset": "d", "fit_seconds": {"plan_s": 1.0}, "workers": 1}}
+    meta = {"training": {"dataset": "d", "fit_seconds": {"plan_s": 1.0}}}
     a = _bundle(tmp_path / "a", {"kind": "m", "meta": meta})
-    meta_b = {"training": {"dataset": "d", "fit_seconds": {"plan_s": 9.0}, "workers": 2}}
+    meta_b = {"training": {"dataset": "d", "fit_seconds": {"plan_s": 9.0}}}
     b = _bundle(tmp_path / "b", {"kind": "m", "meta": meta_b})
     c = _bundle(tmp_path / "c", {"kind": "m", "meta": {"training": {"dataset": "e"}}})
     d = _bundle(tmp_path / "d", {"kind": "m", "meta": meta}, arrays=b"\x01" * 8)
@@ -49,6 +49,10 @@ def test_bundle_digest_ignores_only_the_volatile_fields(tmp_path):
     assert bt.bundle_digest(a)["manifest"] == bt.bundle_digest(d)["manifest"]
     assert bt.manifest_differences(a, b) == []
     assert bt.manifest_differences(a, c) == ["meta.training.dataset"]
+    # any other run-dependent field is a difference, never hidden
+    meta_e = {"training": {**meta["training"], "workers": 2}}
+    e = _bundle(tmp_path / "e", {"kind": "m", "meta": meta_e})
+    assert bt.manifest_differences(a, e) == ["meta.training.workers"]
 
 
 def test_measure_reports_the_child_peak_rss_and_failures(tmp_path):
@@ -95,7 +99,7 @@ def test_bundle_invariance_compares_every_engine(tmp_path, monkeypatch):
 
     def fake_train(data, out, extra, workdir, arrays=b"same"):
         seen.append(extra)
-        meta = {"training": {"dataset": str(data), "workers": extra[-1]}}
+        meta = {"training": {"dataset": str(data), "fit_seconds": {"s": len(seen)}}}
         _bundle(out, {"kind": "m", "meta": meta}, arrays=arrays)
         return {"wall_s": 0.1}
 

@@ -22,7 +22,6 @@ index and small parameters) and returns the results in task order.
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -40,27 +39,11 @@ from gdbn.models.motion.legs import (
     _Word,
     _word_of_leg,
 )
+from gdbn.models.training import sequential_map
 
-__all__ = ["leg_summary_task", "sequential_map", "word_task"]
+__all__ = ["leg_summary_task", "word_task"]
 
 ShardMap = Callable[[Callable[[dict], Any], list[dict]], list]
-
-
-def sequential_map(fn: Callable[[dict], Any], tasks: list[dict]) -> list:
-    """Run ``fn`` on every task in this process, in task order (the default shard map).
-
-    Parameters
-    ----------
-    fn : callable
-        A module-level function of one task.
-    tasks : list of dict
-
-    Returns
-    -------
-    list
-        ``[fn(t) for t in tasks]``.
-    """
-    return [fn(t) for t in tasks]
 
 
 def word_grid(window: float, grid_step: float) -> np.ndarray:
@@ -84,19 +67,10 @@ class _ShardLegs(NamedTuple):
 
 
 def _open(task: dict) -> Any:
-    path = Path(task["path"])
-    return _open_cached(str(path), (path / "manifest.json").stat().st_mtime_ns)
-
-
-@functools.lru_cache(maxsize=4)
-def _open_cached(path: str, manifest_mtime_ns: int) -> Any:
     # Imported here: the task runs in a worker that only gets the path.
-    from gdbn.datasets.storage import load_dataset
+    from gdbn.datasets.storage import open_for_shards
 
-    # Opened once per worker and dataset version: opening stats every shard
-    # file, which per task would cost shards^2 stats. The caller opened (and
-    # verified) the dataset; sizes are still checked here.
-    return load_dataset(path, verify=False)
+    return open_for_shards(task["path"])
 
 
 def _wanted_of(task: dict) -> np.ndarray | None:
@@ -207,7 +181,7 @@ def scan_legs(
     window, grid_step : float
         The dictionary's word window and grid step.
     shard_map : callable, optional
-        Shard map (default :func:`sequential_map`).
+        Shard map (default :func:`gdbn.models.training.sequential_map`).
 
     Returns
     -------

@@ -13,31 +13,16 @@ task order.
 
 from __future__ import annotations
 
-import functools
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from gdbn.models.training import sequential_map
+
 __all__ = ["expert_plans", "plans_task"]
 
 _COLUMNS = ["mission_id", "start_x", "start_y", "targets_x", "targets_y", "h0_order"]
-
-
-def _sequential_map(fn: Callable[[dict], Any], tasks: list[dict]) -> list:
-    # The default shard map: every task in this process, in task order.
-    return [fn(t) for t in tasks]
-
-
-@functools.lru_cache(maxsize=4)
-def _open_cached(path: str, manifest_mtime_ns: int) -> Any:
-    # Imported here: the task runs in a worker that only gets the path.
-    from gdbn.datasets.storage import load_dataset
-
-    # Once per worker and dataset version (opening stats every shard file);
-    # the caller verified the checksums.
-    return load_dataset(path, verify=False)
 
 
 def plans_task(task: dict) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
@@ -56,8 +41,10 @@ def plans_task(task: dict) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarra
     plans : list of (ndarray of shape (M, 2), ndarray of int64 of shape (M,))
         The plans of the selected missions, in table order.
     """
-    path = Path(task["path"])
-    dataset = _open_cached(str(path), (path / "manifest.json").stat().st_mtime_ns)
+    # Imported here: the task runs in a worker that only gets the path.
+    from gdbn.datasets.storage import open_for_shards
+
+    dataset = open_for_shards(task["path"])
     table = dataset.read_shard("missions", task["shard"], columns=_COLUMNS)
     ids = table.column("mission_id").to_numpy()
     rows = np.arange(len(ids))
@@ -110,7 +97,7 @@ def expert_plans(
         "mission_ids": None if wanted is None else np.unique(wanted).tolist(),
     }
     tasks = [{**base, "shard": i} for i in range(dataset.n_shards)]
-    parts = (shard_map or _sequential_map)(plans_task, tasks)
+    parts = (shard_map or sequential_map)(plans_task, tasks)
     if wanted is not None:
         ids = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0, dtype=np.int64)
         missing = np.setdiff1d(wanted, ids)

@@ -78,9 +78,9 @@ def sample_keys(
 
 
 def _read(task: dict[str, Any]) -> dict[str, np.ndarray]:
-    from gdbn.datasets.storage import load_dataset
+    from gdbn.datasets.storage import open_for_shards
 
-    dataset = load_dataset(task["path"], verify=False)
+    dataset = open_for_shards(task["path"])
     table = dataset.read_shard("steps", task["shard"], columns=COLUMNS)
     return {name: table.column(name).to_numpy() for name in COLUMNS}
 
