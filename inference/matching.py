@@ -132,14 +132,17 @@ class Matching:
 
     @property
     def n_encountered(self) -> int:
+        """Number of encountered jammers."""
         return int(self.encountered.sum())
 
     @property
     def n_missed(self) -> int:
+        """Number of encountered jammers without an estimate."""
         return int(self.missed.sum())
 
     @property
     def n_spurious(self) -> int:
+        """Number of estimates matched to no true jammer within the gate."""
         return int(self.spurious.sum())
 
     @property

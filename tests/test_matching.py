@@ -115,7 +115,8 @@ def test_bad_input_names_the_parameter(kwargs, match):
 
 def _brute_force(true_xy, radii, est, gate=2.0):
     """(pairs, summed distance) of the best matching by enumerating every partial injection."""
-    d = np.hypot(*(np.asarray(true_xy)[:, None, :] - np.asarray(est)[None, :, :]).transpose(2, 0, 1))
+    diff = np.asarray(true_xy)[:, None, :] - np.asarray(est)[None, :, :]
+    d = np.hypot(diff[..., 0], diff[..., 1])
     ok = d <= gate * np.asarray(radii)[:, None]
     best = (0, 0.0)
     n_t, n_e = d.shape
