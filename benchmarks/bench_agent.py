@@ -6,8 +6,13 @@ scenario seeds 200_000 + i, disjoint from training) with the agent, the
 full-knowledge expert and the jammer-unaware H0 tour, plus jammer-free
 scenarios for the false-detection rate. Reports:
 
-- localisation RMSE of theta* over the jammers whose range the UAV entered
-  (target <= 10 m; the paper reports < 20 m);
+- localisation of theta* over the jammers whose range the UAV entered,
+  matched to the estimates one-to-one within 2 radii
+  (:func:`gdbn.inference.matching.score_flight`): the number missed (no
+  estimate), the RMSE over the matched ones beside it (target <= 10 m; the
+  paper reports < 20 m), the spurious estimates, and the agent's own limit
+  beside the error: the RMS of its posterior spread ``sqrt(tr Sigma)`` and
+  the coverage of its 90% region;
 - interference reduction 1 - I_agent / I_unaware (target >= 0.95);
 - completion time agent / expert (target <= 1.10);
 - false detections per km on jammer-free scenarios (target <= 0.1);
@@ -42,6 +47,7 @@ def _fly(task: tuple[int, int]) -> dict:
     from gdbn.datasets.generator import random_scenario
     from gdbn.inference.agent import ActiveInferenceAgent
     from gdbn.inference.baselines import fly_expert, fly_unaware
+    from gdbn.inference.matching import score_flight
 
     seed, n_jammers = task
     s = random_scenario(10, n_jammers, seed)
@@ -62,35 +68,35 @@ def _fly(task: tuple[int, int]) -> dict:
     if not s.jammers:
         return out
     expert, unaware = fly_expert(s), fly_unaware(s)
-    traj = np.asarray(agent.trajectory)
-    means = agent.extra.get("jammer_posterior_means", [])
-    errors, errors_mean = [], []
-    for j in s.jammers:
-        entered = np.hypot(*(traj - np.asarray(j.position)).T) <= j.radius_m
-        if not entered.any():
-            continue
-        if agent.jammer_estimates:
-            k = int(np.argmin([np.hypot(*np.subtract(e.position, j.position))
-                               for e in agent.jammer_estimates]))
-            errors.append(float(np.hypot(*np.subtract(agent.jammer_estimates[k].position,
-                                                      j.position))))
-            if k < len(means):
-                errors_mean.append(float(np.hypot(*np.subtract(means[k], j.position))))
-        else:
-            errors.append(float("inf"))
+    # one-to-one match within 2 radii (gdbn.inference.matching), the one
+    # score of the evaluation, the benchmarks and the demo
+    score = score_flight(agent, s.jammers)
+    m = score["matching"]
+    scored = m.encountered & m.matched
     out.update(
         expert_time=expert.completion_time_s,
         expert_i=expert.total_interference_w,
         unaware_i=unaware.total_interference_w,
         unaware_time=unaware.completion_time_s,
-        errors_m=errors,
-        errors_mean_m=errors_mean,
+        errors_m=m.error_m[scored].tolist(),
+        errors_mean_m=score["error_mean_m"][scored].tolist(),
+        spread_m=score["spread_m"][scored].tolist(),
+        encountered=m.n_encountered,
+        missed=m.n_missed,
+        spurious=m.n_spurious,
+        estimates=len(m.spurious),
+        covered=score["n_covered"],
     )
     return out
 
 
+def _rms(x: np.ndarray) -> float | None:
+    return float(np.sqrt(np.mean(x**2))) if x.size else None
+
+
 def run(quick: bool = False) -> dict:
     from gdbn.datasets.generate import generate_dataset
+    from gdbn.inference.matching import DEFAULT_GATE_RADII
     from gdbn.models.world import WorldModel
 
     n_train = 200 if quick else 1000
@@ -110,8 +116,11 @@ def run(quick: bool = False) -> dict:
     jammed = [r for r in rows if r["jammers"]]
     free = [r for r in rows if not r["jammers"]]
     errors = np.array([e for r in jammed for e in r["errors_m"]])
-    finite = errors[np.isfinite(errors)]
-    errors_mean = np.array([e for r in jammed for e in r.get("errors_mean_m", [])])
+    errors_mean = np.array([e for r in jammed for e in r["errors_mean_m"]])
+    spread = np.array([e for r in jammed for e in r["spread_m"]])
+    n_enc = sum(r["encountered"] for r in jammed)
+    n_missed = sum(r["missed"] for r in jammed)
+    n_covered = sum(r["covered"] for r in jammed)
     i_agent = np.array([r["agent_i"] for r in jammed])
     i_unaware = np.array([r["unaware_i"] for r in jammed])
     ratio = np.array([r["agent_time"] / r["expert_time"] for r in jammed])
@@ -133,15 +142,25 @@ def run(quick: bool = False) -> dict:
         "scenarios": len(jammed),
         "jammer_free_scenarios": len(free),
         "complete_rate": float(np.mean([r["complete"] for r in rows])),
-        "encountered_jammers": int(errors.size),
-        "unlocalised_encountered": int((~np.isfinite(errors)).sum()),
-        "rmse_m": float(np.sqrt(np.mean(finite**2))) if finite.size else None,
-        "median_error_m": float(np.median(finite)) if finite.size else None,
-        "rmse_posterior_mean_m": (
-            float(np.sqrt(np.mean(errors_mean**2))) if errors_mean.size else None
-        ),
-        "fraction_within_10m": float(np.mean(finite <= 10)) if finite.size else None,
+        "matching": f"one-to-one (linear_sum_assignment) within {DEFAULT_GATE_RADII:g} radii",
+        "encountered_jammers": int(n_enc),
+        "matched_encountered": int(errors.size),
+        "missed_encountered": int(n_missed),
+        "estimates": int(sum(r["estimates"] for r in jammed)),
+        "spurious_estimates": int(sum(r["spurious"] for r in jammed)),
+        # over the matched encountered jammers; missed_encountered beside it
+        "rmse_m": _rms(errors),
+        "median_error_m": float(np.median(errors)) if errors.size else None,
+        "rmse_posterior_mean_m": _rms(errors_mean),
+        # over the encountered jammers: a missed one is not within 10 m
+        "fraction_within_10m": float(np.sum(errors <= 10) / n_enc) if n_enc else None,
         "target_rmse_m": 10.0,
+        # the agent's own uncertainty: RMS of sqrt(tr Sigma) of the matched
+        # trackers' weighted particles, and how often the 90% Mahalanobis
+        # region holds the truth (over the encountered; a missed one is not)
+        "posterior_spread_rms_m": _rms(spread),
+        "coverage_90": float(n_covered / n_enc) if n_enc else None,
+        "covered_90": int(n_covered),
         "interference_reduction_pooled": float(1 - i_agent.sum() / i_unaware.sum()),
         "interference_reduction_mean": float(np.mean(red)),
         "target_reduction": 0.95,

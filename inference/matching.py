@@ -37,6 +37,8 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial.distance import cdist
 
+from gdbn.inference.posterior_region import flight_calibration
+
 __all__ = [
     "DEFAULT_GATE_RADII",
     "Matching",
@@ -44,6 +46,7 @@ __all__ = [
     "match_estimates",
     "match_flight",
     "rmse",
+    "score_flight",
 ]
 
 DEFAULT_GATE_RADII = 2.0
@@ -249,3 +252,52 @@ def match_flight(
     r = np.array([j.radius_m for j in jammers], dtype=np.float64)
     enc = encountered_jammers(trajectory, xy, r)
     return match_estimates(xy, r, estimates_xy, encountered=enc, gate_radii=gate_radii)
+
+
+def score_flight(
+    record: Any, jammers: Sequence[Any], *, gate_radii: float = DEFAULT_GATE_RADII
+) -> dict[str, Any]:
+    """Every localisation figure of one flight, from its run record and the true jammers.
+
+    Parameters
+    ----------
+    record : RunRecord
+        The flight: ``trajectory``, ``jammer_estimates`` (theta*), and for
+        the agent ``extra["jammer_posterior_means"]`` and the particles of
+        ``extra["posterior"]`` (one tracker per estimate, in order).
+    jammers : sequence of Jammer
+        The scenario's true jammers.
+    gate_radii : float
+        See :func:`match_estimates`.
+
+    Returns
+    -------
+    dict
+        ``matching`` (:class:`Matching` of theta*); ``error_mean_m`` (J,):
+        distance of the matched tracker's posterior mean (NaN unmatched or
+        not recorded); and, when the record carries the particles,
+        :func:`~gdbn.inference.posterior_region.flight_calibration`'s
+        ``spread_m``, ``covered``, ``spread_rms_m``, ``coverage``,
+        ``n_covered`` (NaN / None without them).
+    """
+    est = np.array([e.position for e in record.jammer_estimates],
+                   dtype=np.float64).reshape(-1, 2)
+    m = match_flight(record.trajectory, jammers, est, gate_radii=gate_radii)
+    true_xy = np.array([j.position for j in jammers], dtype=np.float64).reshape(-1, 2)
+    means = np.array((record.extra or {}).get("jammer_posterior_means", []),
+                     dtype=np.float64).reshape(-1, 2)
+    error_mean = np.full(len(true_xy), math.nan)
+    for j, k in enumerate(m.estimate_of):
+        if 0 <= k < len(means):
+            error_mean[j] = float(np.hypot(*(means[k] - true_xy[j])))
+    out: dict[str, Any] = {"matching": m, "error_mean_m": error_mean}
+    if len(est) and (record.extra or {}).get("posterior"):
+        # checked: a malformed posterior is refused naming its field
+        out.update(flight_calibration(record.posterior_trackers(), m, true_xy))
+    else:
+        enc = m.n_encountered
+        out.update(spread_m=np.full(len(true_xy), math.nan), covered=[None] * len(true_xy),
+                   spread_rms_m=math.nan, n_covered=0,
+                   # no estimate: every encountered jammer is missed and uncovered
+                   coverage=0.0 if enc and not len(est) else math.nan)
+    return out

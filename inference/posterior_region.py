@@ -27,12 +27,13 @@ See docs/design.md, "Decisions on the paper's loose ends".
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from scipy.special import softmax
 
-from gdbn.inference.matching import Matching
+if TYPE_CHECKING:  # matching.py imports this module for score_flight
+    from gdbn.inference.matching import Matching
 
 __all__ = [
     "REGION_LEVEL",
@@ -167,7 +168,7 @@ def flight_calibration(
     if len(xy_true) != len(matching.estimate_of):
         raise ValueError(f"true_xy: expected {len(matching.estimate_of)} jammers "
                          f"(as the matching); got {len(xy_true)}")
-    if matching.matched.any() and int(matching.estimate_of.max()) >= len(trackers):
+    if len(trackers) != len(matching.spurious):
         raise ValueError(f"trackers: expected one per estimate ({len(matching.spurious)}); "
                          f"got {len(trackers)}")
     spread = np.full(len(xy_true), math.nan)
