@@ -8,9 +8,14 @@ Figures (seeded; times vary with the machine):
   ``deflect`` (turn away by 60-100 deg a few steps after detection, exit,
   then skirt around theta* at r + 5 m back to the planned line), ``uturn``
   (reverse, exit, skirt) and ``turn90`` (turn 90 deg inside, exit, skirt).
-  RMSE of theta* (eq. 20) and of the posterior mean over them (target
-  <= 10 m; the paper reports < 20 m), the power-type accuracy, and, for
-  reference, the mirror-ambiguous ``straight`` pass that no agent would fly.
+  Estimates are matched to the true jammer one-to-one within 2 radii
+  (:mod:`gdbn.inference.matching`): the encounters missed (no estimate
+  there) and the spurious trackers are counted; the RMSE of theta* (eq. 20)
+  and of the posterior mean over the matched ones beside them (target
+  <= 10 m; the paper reports < 20 m); the RMS of the matched tracker's
+  spread ``sqrt(tr Sigma)`` and the coverage of its 90% Mahalanobis region;
+  the power-type accuracy, and, for reference, the mirror-ambiguous
+  ``straight`` pass that no agent would fly.
 - ``timing``: mean wall time of ``observe`` per 1 m step at 1000 particles on
   one core over whole H0 missions (random_scenario N = 10, J = 3, straight
   legs through the jammers, far-away steps included) and over the steps
@@ -38,6 +43,8 @@ from gdbn.datasets.generator import random_scenario
 from gdbn.datasets.scenario import parse_scenario
 from gdbn.datasets.tour import distance_matrix, solve_tour
 from gdbn.inference.localisation import JammerLocaliser, sbc, simulate_sinr
+from gdbn.inference.matching import match_estimates
+from gdbn.inference.posterior_region import in_credible_region, posterior_spread_m
 
 POWERS_W = (0.2, 0.5, 1.0)
 RADIUS_M = 50.0
@@ -133,22 +140,29 @@ def encounter(kind: str, seed: int, n_particles: int = 1000) -> dict:
     loc.flush()
     times[-1] += time.perf_counter() - t0
     if not loc.n_trackers:
-        return {"kind": kind, "seed": seed, "detected": False}
+        return {"kind": kind, "seed": seed, "detected": False, "matched": False,
+                "n_spurious": 0}
     ests = loc.estimates()
-    best = min(ests, key=lambda e: math.dist(e["position"], centre))
+    # the one score of localisation: one-to-one within 2 radii (one true
+    # jammer here, so the other trackers are spurious unless none matches)
+    m = match_estimates([centre], [RADIUS_M], [e["position"] for e in ests])
+    base = {"kind": kind, "seed": seed, "detected": True, "steps": step + 1, "power_w": power,
+            "n_trackers": loc.n_trackers, "n_spurious": m.n_spurious,
+            "n_rescues": loc.n_rescues_, "ms_per_step": 1e3 * float(np.mean(times))}
+    if m.n_missed:
+        return {**base, "matched": False}
+    best = ests[int(m.estimate_of[0])]
+    particles, lw = loc.posterior(best["tracker"])
+    xy, w = particles["jammer_xy"].numpy(), torch.softmax(lw, 0).numpy()
     return {
-        "kind": kind,
-        "seed": seed,
-        "detected": True,
-        "steps": step + 1,
-        "power_w": power,
-        "error_star_m": math.dist(best["position"], centre),
+        **base,
+        "matched": True,
+        "error_star_m": float(m.error_m[0]),
         "error_mean_m": math.dist(best["position_mean"], centre),
         "power_correct": best["power_w"] == power,
-        "n_trackers": loc.n_trackers,
         "n_modes": len(loc.posterior_modes(best["tracker"])),
-        "n_rescues": loc.n_rescues_,
-        "ms_per_step": 1e3 * float(np.mean(times)),
+        "spread_m": posterior_spread_m(xy, w),
+        "covered_90": in_credible_region(xy, w, centre),
     }
 
 
@@ -160,20 +174,31 @@ def _rmse(x) -> float:
 def encounters(n_evasive: int = 48, n_straight: int = 12, n_particles: int = 1000) -> dict:
     runs = [encounter(EVASIVE[i % len(EVASIVE)], 10_000 + i, n_particles) for i in range(n_evasive)]
     straight = [encounter("straight", 20_000 + i, n_particles) for i in range(n_straight)]
-    ok = [r for r in runs if r["detected"]]
+    detected = [r for r in runs if r["detected"]]
+    ok = [r for r in runs if r["matched"]]
     err = [r["error_star_m"] for r in ok]
     out = {
         "n_evasive": n_evasive,
-        "n_detected": len(ok),
+        "n_detected": len(detected),
+        # every encounter enters the disk: one with no estimate within 2 radii
+        # is missed; the RMSE is over the matched ones, beside that count
+        "n_matched": len(ok),
+        "n_missed": n_evasive - len(ok),
+        "n_spurious": int(sum(r["n_spurious"] for r in runs)),
         "rmse_star_m": _rmse(err),
         "rmse_mean_m": _rmse([r["error_mean_m"] for r in ok]),
         "median_error_star_m": float(np.median(err)) if err else None,
         "max_error_star_m": float(np.max(err)) if err else None,
         "fraction_within_10m": float(np.mean(np.asarray(err) <= 10.0)) if err else None,
         "power_accuracy": float(np.mean([r["power_correct"] for r in ok])) if ok else None,
-        "duplicate_tracker_fraction": float(np.mean([r["n_trackers"] > 1 for r in ok])),
-        "rescue_moves_per_encounter": float(np.mean([r["n_rescues"] for r in ok])),
-        "ms_per_step_encounters": float(np.mean([r["ms_per_step"] for r in ok])),
+        "duplicate_tracker_fraction": float(np.mean([r["n_trackers"] > 1 for r in detected])),
+        # the localiser's own limit beside the error: RMS of sqrt(tr Sigma) of
+        # the matched tracker, coverage of its 90% Mahalanobis region (a
+        # missed encounter is not covered)
+        "posterior_spread_rms_m": _rmse([r["spread_m"] for r in ok]),
+        "coverage_90": float(sum(r["covered_90"] for r in ok) / n_evasive),
+        "rescue_moves_per_encounter": float(np.mean([r["n_rescues"] for r in detected])),
+        "ms_per_step_encounters": float(np.mean([r["ms_per_step"] for r in detected])),
         "target_rmse_m": 10.0,
     }
     out["pass_rmse_star"] = bool(out["rmse_star_m"] <= 10.0)
@@ -182,9 +207,10 @@ def encounters(n_evasive: int = 48, n_straight: int = 12, n_particles: int = 100
         sub = [r for r in ok if r["kind"] == kind]
         out[f"rmse_star_m_{kind}"] = _rmse([r["error_star_m"] for r in sub])
         out[f"rmse_mean_m_{kind}"] = _rmse([r["error_mean_m"] for r in sub])
-    st = [r for r in straight if r["detected"]]
+    st = [r for r in straight if r["matched"]]
     out["straight_reference"] = {
         "n": len(st),
+        "n_missed": n_straight - len(st),
         "rmse_star_m": _rmse([r["error_star_m"] for r in st]),
         "rmse_mean_m": _rmse([r["error_mean_m"] for r in st]),
         "bimodal_fraction": float(np.mean([r["n_modes"] == 2 for r in st])) if st else None,

@@ -1,8 +1,11 @@
 """Results tables of an evaluation: one row per flight, its parquet schema, the ratios.
 
 This module owns the table ``results.parquet`` holds: :func:`_row` (every
-metric of a run record, the localisation error per true jammer and the cost
-of in-situ learning), :func:`result_schema`, the per-scenario ratios to the
+metric of a run record; per true jammer whether the path encountered it, its
+one-to-one matched estimate (``-1`` for none), the error, the matched
+tracker's spread and whether its 90% region holds the truth, all from
+:func:`gdbn.inference.matching.score_flight`; and the cost of in-situ
+learning), :func:`result_schema`, the per-scenario ratios to the
 jammer-unaware and expert flights (:func:`_add_ratios`) and the atomic
 parquet writer.
 """
@@ -17,32 +20,18 @@ from typing import Any
 import numpy as np
 
 from gdbn.inference.evaluation_suite import REFERENCE_POLICY
+from gdbn.inference.matching import score_flight
 
 __all__ = ["result_schema"]
 
 
 def _row(task: dict[str, Any], scenario: Any, record: Any) -> dict[str, Any]:
-    traj = np.asarray(record.trajectory, dtype=float)
     est = np.array([e.position for e in record.jammer_estimates], dtype=float).reshape(-1, 2)
-    means = np.array((record.extra or {}).get("jammer_posterior_means", []),
-                     dtype=float).reshape(-1, 2)
-    true_xy, encountered, errors, errors_mean = [], [], [], []
-    for j in scenario.jammers:
-        p = np.asarray(j.position, dtype=float)
-        true_xy.append(p)
-        d_path = np.hypot(*(traj - p).T) if len(traj) else np.array([np.inf])
-        encountered.append(bool(d_path.min() <= j.radius_m))
-        if len(est):
-            # the estimate matched to this jammer is the nearest theta*; its
-            # tracker's posterior mean (MMSE) is scored beside it
-            k = int(np.argmin(np.hypot(*(est - p).T)))
-            errors.append(float(np.hypot(*(est[k] - p))))
-            errors_mean.append(float(np.hypot(*(means[k] - p))) if k < len(means) else math.nan)
-        else:
-            errors.append(math.nan)
-            errors_mean.append(math.nan)
-    enc_err = np.array([e for e, hit in zip(errors, encountered, strict=True) if hit])
-    true_xy = np.asarray(true_xy, dtype=float).reshape(-1, 2)
+    true_xy = np.array([j.position for j in scenario.jammers], dtype=float).reshape(-1, 2)
+    # the one score of localisation: one-to-one within 2 radii, missed and
+    # spurious counted (gdbn.inference.matching)
+    score = score_flight(record, scenario.jammers)
+    m = score["matching"]
     q = (record.extra or {}).get("qlearning", {})
     training = [float(v) for v in q.get("training_interference_w", [])]
     # Only in-situ training flies through the real jammers: its cost of learning.
@@ -50,10 +39,9 @@ def _row(task: dict[str, Any], scenario: Any, record: Any) -> dict[str, Any]:
         (sum(training) + record.total_interference_w) / (len(training) + 1)
         if q.get("training") == "in_situ" else math.nan
     )
-    if task["policy"] == "bai" and enc_err.size:
-        loc_rmse = float(np.sqrt(np.mean(enc_err**2))) if np.isfinite(enc_err).all() else math.inf
-    else:
-        loc_rmse = math.nan
+    # RMSE over the matched encountered jammers, beside the number missed
+    bai = task["policy"] == "bai"
+    loc_rmse = m.rmse_m if bai else math.nan
     return {
         "point": task["point"],
         "sweep": task["sweep"],
@@ -75,13 +63,20 @@ def _row(task: dict[str, Any], scenario: Any, record: Any) -> dict[str, Any]:
         "dropped_observations": int(record.dropped_observations),
         "detections": len(record.detections),
         "n_estimates": len(record.jammer_estimates),
-        "n_encountered": int(sum(encountered)),
+        "n_encountered": m.n_encountered,
+        "n_jammers_missed": m.n_missed,
+        "n_spurious": m.n_spurious,
         "loc_rmse_m": loc_rmse,
+        "loc_spread_rms_m": float(score["spread_rms_m"]) if bai else math.nan,
+        "loc_coverage_90": float(score["coverage"]) if bai else math.nan,
         "jammer_true_x": true_xy[:, 0].tolist(),
         "jammer_true_y": true_xy[:, 1].tolist(),
-        "jammer_encountered": encountered,
-        "jammer_error_m": errors,
-        "jammer_error_mean_m": errors_mean,
+        "jammer_encountered": m.encountered.tolist(),
+        "jammer_estimate": m.estimate_of.tolist(),
+        "jammer_error_m": m.error_m.tolist(),
+        "jammer_error_mean_m": score["error_mean_m"].tolist(),
+        "jammer_spread_m": score["spread_m"].tolist(),
+        "jammer_covered_90": list(score["covered"]),
         "estimate_x": est[:, 0].tolist(),
         "estimate_y": est[:, 1].tolist(),
         "training_episodes": len(training),
@@ -100,10 +95,13 @@ def result_schema():
         ("complete", pa.bool_()), ("visited", i64), ("missed", i64),
         ("total_interference_w", f64), ("jammed_steps", i64), ("path_length_m", f64),
         ("completion_time_s", f64), ("wall_time_s", f64), ("dropped_observations", i64),
-        ("detections", i64), ("n_estimates", i64), ("n_encountered", i64), ("loc_rmse_m", f64),
+        ("detections", i64), ("n_estimates", i64), ("n_encountered", i64),
+        ("n_jammers_missed", i64), ("n_spurious", i64), ("loc_rmse_m", f64),
+        ("loc_spread_rms_m", f64), ("loc_coverage_90", f64),
         ("jammer_true_x", pa.list_(f64)), ("jammer_true_y", pa.list_(f64)),
-        ("jammer_encountered", pa.list_(pa.bool_())), ("jammer_error_m", pa.list_(f64)),
-        ("jammer_error_mean_m", pa.list_(f64)),
+        ("jammer_encountered", pa.list_(pa.bool_())), ("jammer_estimate", pa.list_(i64)),
+        ("jammer_error_m", pa.list_(f64)), ("jammer_error_mean_m", pa.list_(f64)),
+        ("jammer_spread_m", pa.list_(f64)), ("jammer_covered_90", pa.list_(pa.bool_())),
         ("estimate_x", pa.list_(f64)), ("estimate_y", pa.list_(f64)),
         ("training_episodes", i64), ("learning_interference_w", f64),
         ("interference_reduction", f64), ("time_ratio_vs_expert", f64),

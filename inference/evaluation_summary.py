@@ -3,9 +3,10 @@
 This module owns what ``summary.csv``, ``summary.md`` and ``summary.json``
 say: per point, policy and metric the mean and a 95% interval (Student t for
 per-scenario means, a seeded percentile bootstrap over scenarios for pooled
-ratios and RMSE), each check of the suite with its measured value, and the
-text of the CSV and Markdown tables (written by
-:mod:`gdbn.inference.evaluation`).
+ratios, RMSE, spread and coverage; localisation from the one-to-one
+matching of :mod:`gdbn.inference.matching`, missed and spurious counted),
+each check of the suite with its measured value, and the text of the CSV
+and Markdown tables (written by :mod:`gdbn.inference.evaluation`).
 """
 
 from __future__ import annotations
@@ -69,15 +70,65 @@ def _ratio_of_sums(a: np.ndarray, b: np.ndarray) -> Callable[[np.ndarray], float
     return stat
 
 
-def _pooled_rmse(errs: list[np.ndarray]) -> Callable[[np.ndarray], float]:
-    """RMSE over the encountered jammers of the scenarios ``idx`` (inf if one was missed)."""
+def _pooled_rms(values: list[np.ndarray]) -> Callable[[np.ndarray], float]:
+    """RMS of the values pooled over the scenarios ``idx`` (NaN if none)."""
     def stat(idx: np.ndarray) -> float:
-        e = np.concatenate([errs[i] for i in idx]) if len(idx) else np.array([])
-        if e.size == 0:
-            return math.nan
-        return float(np.sqrt(np.mean(e**2))) if np.isfinite(e).all() else math.inf
+        v = np.concatenate([values[i] for i in idx]) if len(idx) else np.array([])
+        return float(np.sqrt(np.mean(v**2))) if v.size else math.nan
 
     return stat
+
+
+def _pooled_fraction(hits: np.ndarray, totals: np.ndarray) -> Callable[[np.ndarray], float]:
+    """sum(hits) / sum(totals) over the scenarios ``idx`` (NaN if the totals are 0)."""
+    def stat(idx: np.ndarray) -> float:
+        den = totals[idx].sum()
+        return float(hits[idx].sum() / den) if den > 0 else math.nan
+
+    return stat
+
+
+def _localisation_metrics(prs: list[dict[str, Any]], seed: int) -> dict[str, tuple]:
+    """Return the agent's localisation figures of one point, from the one-to-one matching.
+
+    Per row the matching of :func:`gdbn.inference.matching.score_flight`
+    gives, per true jammer, whether it was encountered, its matched estimate
+    (-1 for none), the errors, the matched tracker's spread and whether its
+    90% region holds the truth. Pooled over the point's scenarios (percentile
+    bootstrap over scenarios): ``loc_rmse_m`` and
+    ``loc_rmse_posterior_mean_m`` over the matched encountered jammers;
+    ``loc_spread_rms_m``, the RMS of their ``sqrt(tr Sigma)``;
+    ``loc_coverage_90`` over the encountered jammers (a missed one is not
+    covered); ``loc_missed_fraction``. Totals (no interval):
+    ``jammers_encountered``, ``jammers_missed``, ``spurious_estimates``.
+    """
+    def scored(r: dict[str, Any], column: str) -> np.ndarray:
+        return np.array([v for v, hit, k in zip(r[column], r["jammer_encountered"],
+                                                r["jammer_estimate"], strict=True)
+                         if hit and k >= 0], dtype=float)
+
+    out: dict[str, tuple] = {}
+    n = len(prs)
+    enc = np.array([r["n_encountered"] for r in prs], dtype=float)
+    missed = np.array([r["n_jammers_missed"] for r in prs], dtype=float)
+    for metric, column, offset in (("loc_rmse_m", "jammer_error_m", 13),
+                                   ("loc_rmse_posterior_mean_m", "jammer_error_mean_m", 17),
+                                   ("loc_spread_rms_m", "jammer_spread_m", 19)):
+        values = [scored(r, column) for r in prs]
+        values = [v[np.isfinite(v)] for v in values]
+        if sum(v.size for v in values):
+            out[metric] = _bootstrap(_pooled_rms(values), n, seed + offset)
+    if enc.sum() > 0:
+        covered = np.array([sum(bool(c) for c, hit in zip(r["jammer_covered_90"],
+                                                          r["jammer_encountered"], strict=True)
+                                if hit) for r in prs], dtype=float)
+        if any(math.isfinite(r["loc_coverage_90"]) for r in prs):
+            out["loc_coverage_90"] = _bootstrap(_pooled_fraction(covered, enc), n, seed + 23)
+        out["loc_missed_fraction"] = _bootstrap(_pooled_fraction(missed, enc), n, seed + 29)
+    for metric, total in (("jammers_encountered", enc.sum()), ("jammers_missed", missed.sum()),
+                          ("spurious_estimates", sum(r["n_spurious"] for r in prs))):
+        out[metric] = (float(total), math.nan, math.nan)
+    return out
 
 
 def summarise(rows: list[dict[str, Any]], suite: Suite) -> dict[str, Any]:
@@ -121,15 +172,7 @@ def summarise(rows: list[dict[str, Any]], suite: Suite) -> dict[str, Any]:
                     metrics[f"interference_ratio_vs_{q}_learning"] = _bootstrap(
                         _ratio_of_sums(i_p, i_ql), len(prs), seed + 11 + 10 * j)
             if p == "bai":
-                for metric, column, offset in (("loc_rmse_m", "jammer_error_m", 13),
-                                               ("loc_rmse_posterior_mean_m",
-                                                "jammer_error_mean_m", 17)):
-                    errs = [np.array([e for e, hit in zip(r[column], r["jammer_encountered"],
-                                                          strict=True) if hit], dtype=float)
-                            for r in prs]
-                    if sum(e.size for e in errs):
-                        metrics[metric] = _bootstrap(_pooled_rmse(errs), len(prs),
-                                                     seed + offset)
+                metrics.update(_localisation_metrics(prs, seed))
             for m, (mean, lo, hi) in metrics.items():
                 out.append({**head, "policy": p, "metric": m, "n": len(prs),
                             "mean": mean, "ci_low": lo, "ci_high": hi})
@@ -180,8 +223,13 @@ _MD_COLUMNS = (
      ".3f"),
     ("T bai / expert", "bai", "time_ratio_vs_expert", ".3f"),
     ("T Q / expert", "qlearning", "time_ratio_vs_expert", ".3f"),
-    ("RMSE theta* (m)", "bai", "loc_rmse_m", ".1f"),
-    ("RMSE mean (m)", "bai", "loc_rmse_posterior_mean_m", ".1f"),
+    ("jammers encountered", "bai", "jammers_encountered", ".0f"),
+    ("missed", "bai", "jammers_missed", ".0f"),
+    ("RMSE theta* over matched (m)", "bai", "loc_rmse_m", ".1f"),
+    ("RMSE mean over matched (m)", "bai", "loc_rmse_posterior_mean_m", ".1f"),
+    ("spread RMS (m)", "bai", "loc_spread_rms_m", ".1f"),
+    ("90% coverage", "bai", "loc_coverage_90", ".2f"),
+    ("spurious", "bai", "spurious_estimates", ".0f"),
     ("Q complete", "qlearning", "complete", ".2f"),
     ("Q in situ complete", "qlearning_insitu", "complete", ".2f"),
 )

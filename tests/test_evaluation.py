@@ -128,10 +128,18 @@ def test_tiny_suite_writes_every_output_with_its_schema(tiny_run):
                 r["interference_reduction"])
         if r["policy"] == "bai":
             assert r["n_estimates"] >= r["n_encountered"] >= 0
-            errors = [e for e, hit in zip(r["jammer_error_m"], r["jammer_encountered"],
-                                          strict=True) if hit]
+            # one-to-one: no estimate serves two jammers; the RMSE is over the
+            # matched encountered jammers, the missed ones are counted beside it
+            used = [k for k in r["jammer_estimate"] if k >= 0]
+            assert len(set(used)) == len(used) and r["n_spurious"] == r["n_estimates"] - len(used)
+            assert r["n_jammers_missed"] == sum(
+                hit and k < 0 for hit, k in zip(r["jammer_encountered"], r["jammer_estimate"],
+                                                strict=True))
+            errors = [e for e, hit, k in zip(r["jammer_error_m"], r["jammer_encountered"],
+                                             r["jammer_estimate"], strict=True) if hit and k >= 0]
             if errors:
                 assert r["loc_rmse_m"] == pytest.approx(math.sqrt(np.mean(np.square(errors))))
+                assert r["loc_spread_rms_m"] > 0 and 0 <= r["loc_coverage_90"] <= 1
     # the reduction column is 1 - I / I_unaware of the same scenario
     by = {(r["point"], r["seed_index"], r["policy"]): r for r in rows}
     b, u = by[("J2", 0, "bai")], by[("J2", 0, "unaware")]

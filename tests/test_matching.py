@@ -212,3 +212,76 @@ def test_bad_particles_name_the_parameter():
         posterior_spread_m(np.zeros((3, 2)), np.zeros(3))
     with pytest.raises(ValueError, match="level"):
         in_credible_region(np.zeros((3, 2)), np.ones(3), [0.0, 0.0], level=1.0)
+
+
+class _Jammer:
+    def __init__(self, xy, r=R):
+        self.position, self.radius_m = tuple(xy), r
+
+
+def _record(estimates, trackers, trajectory):
+    from gdbn.inference.records import RunRecord
+
+    n = len(trajectory)
+    return RunRecord(
+        policy="bai", scenario="s", seed=0, visited=[0], trajectory=trajectory,
+        sinr_db=[30.0] * n, jammed=[False] * n, total_interference_w=0.0, jammed_steps=0,
+        path_length_m=0.0, completion_time_s=0.0, wall_time_s=0.0,
+        jammer_estimates=[{"position": tuple(e), "radius_m": R, "power_w": 0.5,
+                           "position_cov": ((1.0, 0.0), (0.0, 1.0))} for e in estimates],
+        extra={"posterior": {"trackers": trackers},
+               "jammer_posterior_means": [list(t["mean"]) for t in trackers]},
+    )
+
+
+def _tracker(centre, sd, n=3000, seed=0):
+    rng = np.random.default_rng(seed)
+    xy = rng.normal(centre, sd, size=(n, 2))
+    return {"tracker": 0, "xy": xy.tolist(), "radius_m": [R] * n, "power_w": [0.5] * n,
+            "log_weights": np.zeros(n).tolist(), "mean": xy.mean(0).tolist()}
+
+
+def test_score_flight_reads_the_record_s_trackers_in_estimate_order():
+    from gdbn.inference.matching import score_flight
+
+    # estimate 0 is near jammer 1, estimate 1 near jammer 0; a third jammer
+    # is encountered but has no estimate; the trajectory passes every jammer
+    jammers = [_Jammer((100.0, 0.0)), _Jammer((400.0, 0.0)), _Jammer((700.0, 0.0))]
+    trackers = [_tracker((403.0, 0.0), 5.0, seed=1), _tracker((100.0, 30.0), 5.0, seed=2)]
+    rec = _record([(403.0, 0.0), (100.0, 30.0)], trackers,
+                  [(float(x), 0.0) for x in range(0, 801, 10)])
+    score = score_flight(rec, jammers)
+    m = score["matching"]
+    assert m.estimate_of.tolist() == [1, 0, -1] and m.n_missed == 1 and m.n_spurious == 0
+    assert m.rmse_m == pytest.approx(math.sqrt((30.0**2 + 3.0**2) / 2))
+    # sd 5 m per axis: sqrt(tr Sigma) = 7.07 m; 3000 draws give it within ~2%
+    assert score["spread_m"][:2] == pytest.approx([5.0 * math.sqrt(2)] * 2, rel=0.05)
+    # jammer 1 is 3 m (0.6 sd) from its cloud: covered; jammer 0 is 30 m (6 sd): not
+    assert score["covered"] == [False, True, None]
+    assert score["coverage"] == pytest.approx(1 / 3) and score["n_covered"] == 1
+    assert score["error_mean_m"][1] == pytest.approx(3.0, abs=0.5)
+
+
+def test_localisation_summary_pools_the_matching_over_scenarios():
+    from gdbn.inference.evaluation_summary import _localisation_metrics
+
+    rows = [
+        {"n_encountered": 2, "n_jammers_missed": 1, "n_spurious": 0,
+         "jammer_encountered": [True, True], "jammer_estimate": [0, -1],
+         "jammer_error_m": [3.0, math.nan], "jammer_error_mean_m": [4.0, math.nan],
+         "jammer_spread_m": [6.0, math.nan], "jammer_covered_90": [True, None],
+         "loc_coverage_90": 0.5},
+        {"n_encountered": 1, "n_jammers_missed": 0, "n_spurious": 2,
+         "jammer_encountered": [True, False], "jammer_estimate": [1, 0],
+         "jammer_error_m": [4.0, 1.0], "jammer_error_mean_m": [3.0, 1.0],
+         "jammer_spread_m": [8.0, 1.0], "jammer_covered_90": [False, True],
+         "loc_coverage_90": 0.0},
+    ]
+    out = _localisation_metrics(rows, seed=0)
+    # the unencountered (but matched) jammer of row 2 is in no pooled figure
+    assert out["loc_rmse_m"][0] == pytest.approx(math.sqrt((9.0 + 16.0) / 2))
+    assert out["loc_spread_rms_m"][0] == pytest.approx(math.sqrt((36.0 + 64.0) / 2))
+    assert out["loc_coverage_90"][0] == pytest.approx(1 / 3)
+    assert out["loc_missed_fraction"][0] == pytest.approx(1 / 3)
+    assert out["jammers_encountered"][0] == 3 and out["jammers_missed"][0] == 1
+    assert out["spurious_estimates"][0] == 2

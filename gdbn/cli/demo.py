@@ -78,7 +78,12 @@ def demo(
 
 
 def _echo_demo_runs(runs: dict, sc: object) -> None:
-    """Print the demo's per-policy metrics and the agent's jammer estimates (JSON lines).
+    """Print the demo's per-policy metrics (JSON lines) and the agent's localisation.
+
+    The estimates are scored by :func:`gdbn.inference.matching.score_flight`:
+    matched one-to-one to the true jammers within 2 radii; the encountered
+    jammers missed, the RMSE over the matched ones, the spurious estimates,
+    the RMS posterior spread and the 90% region's coverage.
 
     Parameters
     ----------
@@ -100,17 +105,25 @@ def _echo_demo_runs(runs: dict, sc: object) -> None:
         if unaware_i > 0:
             line["interference_reduction"] = round(1 - rec.total_interference_w / unaware_i, 4)
         typer.echo(json.dumps(line))
-    errors = [
-        min(
-            ((e.position[0] - j.position[0]) ** 2 + (e.position[1] - j.position[1]) ** 2) ** 0.5
-            for e in runs["bai"].jammer_estimates
-        )
-        for j in sc.jammers
-        if runs["bai"].jammer_estimates
-    ]
-    typer.echo(
-        f"jammer estimates: {len(runs['bai'].jammer_estimates)} of {len(sc.jammers)} jammers, "
-        f"distance of each true jammer to its nearest estimate (m): "
-        f"{[round(e, 1) for e in errors]}"
-    )
+    # the one score of localisation (gdbn.inference.matching): one-to-one
+    # within 2 radii, missed and spurious counted beside the RMSE
+    import math
 
+    from gdbn.inference.matching import score_flight
+
+    def _fmt(value: float, spec: str, unit: str = "") -> str:
+        return "n/a" if math.isnan(value) else f"{format(value, spec)}{unit}"
+
+    score = score_flight(runs["bai"], sc.jammers)
+    m = score["matching"]
+    errors = [None if k < 0 else round(float(e), 1)
+              for k, e in zip(m.estimate_of, m.error_m, strict=True)]
+    typer.echo(
+        f"jammer estimates: {len(m.spurious)} for {len(sc.jammers)} jammers "
+        f"({m.n_encountered} encountered); one-to-one match within 2 radii, error of each "
+        f"true jammer (m, None = no estimate): {errors}; encountered missed: {m.n_missed}, "
+        f"RMSE over the matched encountered: {_fmt(m.rmse_m, '.1f', ' m')}, "
+        f"spurious estimates: {m.n_spurious}, "
+        f"posterior spread RMS: {_fmt(score['spread_rms_m'], '.1f', ' m')}, "
+        f"90% region coverage: {_fmt(score['coverage'], '.2f')}"
+    )
