@@ -285,3 +285,21 @@ def test_localisation_summary_pools_the_matching_over_scenarios():
     assert out["loc_missed_fraction"][0] == pytest.approx(1 / 3)
     assert out["jammers_encountered"][0] == 3 and out["jammers_missed"][0] == 1
     assert out["spurious_estimates"][0] == 2
+
+
+def test_the_demo_line_reports_missed_and_spurious_beside_the_rmse(capsys):
+    from gdbn.cli.demo import _echo_demo_runs
+
+    class Scenario:
+        jammers = [_Jammer((100.0, 0.0)), _Jammer((400.0, 0.0)), _Jammer((700.0, 0.0))]
+
+    # estimate 2 is 1 km from every jammer: spurious
+    trackers = [_tracker((403.0, 0.0), 5.0), _tracker((100.0, 30.0), 5.0),
+                _tracker((400.0, 1000.0), 5.0)]
+    rec = _record([(403.0, 0.0), (100.0, 30.0), (400.0, 1000.0)], trackers,
+                  [(float(x), 0.0) for x in range(0, 801, 10)])
+    _echo_demo_runs({"bai": rec, "expert": rec, "unaware": rec}, Scenario())
+    line = capsys.readouterr().out.splitlines()[-1]
+    assert "[30.0, 3.0, None]" in line and "encountered missed: 1" in line
+    assert f"RMSE over the matched encountered: {math.sqrt((900 + 9) / 2):.1f} m" in line
+    assert "spurious estimates: 1" in line and "90% region coverage: 0.33" in line
