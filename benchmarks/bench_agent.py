@@ -86,6 +86,7 @@ def _fly(task: tuple[int, int]) -> dict:
         spurious=m.n_spurious,
         estimates=len(m.spurious),
         covered=score["n_covered"],
+        posterior_paired=score["posterior_paired"],
     )
     return out
 
@@ -121,6 +122,8 @@ def run(quick: bool = False) -> dict:
     n_enc = sum(r["encountered"] for r in jammed)
     n_missed = sum(r["missed"] for r in jammed)
     n_covered = sum(r["covered"] for r in jammed)
+    # coverage over the flights whose record pairs one tracker per estimate
+    n_enc_paired = sum(r["encountered"] for r in jammed if r["posterior_paired"])
     i_agent = np.array([r["agent_i"] for r in jammed])
     i_unaware = np.array([r["unaware_i"] for r in jammed])
     ratio = np.array([r["agent_time"] / r["expert_time"] for r in jammed])
@@ -159,8 +162,9 @@ def run(quick: bool = False) -> dict:
         # trackers' weighted particles, and how often the 90% Mahalanobis
         # region holds the truth (over the encountered; a missed one is not)
         "posterior_spread_rms_m": _rms(spread),
-        "coverage_90": float(n_covered / n_enc) if n_enc else None,
+        "coverage_90": float(n_covered / n_enc_paired) if n_enc_paired else None,
         "covered_90": int(n_covered),
+        "posterior_unpaired_flights": int(sum(not r["posterior_paired"] for r in jammed)),
         "interference_reduction_pooled": float(1 - i_agent.sum() / i_unaware.sum()),
         "interference_reduction_mean": float(np.mean(red)),
         "target_reduction": 0.95,

@@ -122,8 +122,11 @@ def _localisation_metrics(prs: list[dict[str, Any]], seed: int) -> dict[str, tup
         covered = np.array([sum(bool(c) for c, hit in zip(r["jammer_covered_90"],
                                                           r["jammer_encountered"], strict=True)
                                 if hit) for r in prs], dtype=float)
-        if any(math.isfinite(r["loc_coverage_90"]) for r in prs):
-            out["loc_coverage_90"] = _bootstrap(_pooled_fraction(covered, enc), n, seed + 23)
+        # over the flights whose coverage is known (one recorded tracker per estimate)
+        known = np.array([math.isfinite(r["loc_coverage_90"]) for r in prs])
+        if (enc * known).sum() > 0:
+            out["loc_coverage_90"] = _bootstrap(_pooled_fraction(covered * known, enc * known),
+                                                n, seed + 23)
         out["loc_missed_fraction"] = _bootstrap(_pooled_fraction(missed, enc), n, seed + 29)
     for metric, total in (("jammers_encountered", enc.sum()), ("jammers_missed", missed.sum()),
                           ("spurious_estimates", sum(r["n_spurious"] for r in prs))):

@@ -278,7 +278,9 @@ def score_flight(
         not recorded); and, when the record carries the particles,
         :func:`~gdbn.inference.posterior_region.flight_calibration`'s
         ``spread_m``, ``covered``, ``spread_rms_m``, ``coverage``,
-        ``n_covered`` (NaN / None without them).
+        ``n_covered`` (NaN / None without them); ``posterior_paired``,
+        False when estimates exist but the record has no tracker per estimate
+        (spread and coverage then NaN).
     """
     est = np.array([e.position for e in record.jammer_estimates],
                    dtype=np.float64).reshape(-1, 2)
@@ -288,13 +290,18 @@ def score_flight(
                      dtype=np.float64).reshape(-1, 2)
     error_mean = np.full(len(true_xy), math.nan)
     for j, k in enumerate(m.estimate_of):
-        if 0 <= k < len(means):
+        if k >= 0 and len(means) == len(est):  # one mean per estimate, in order
             error_mean[j] = float(np.hypot(*(means[k] - true_xy[j])))
-    out: dict[str, Any] = {"matching": m, "error_mean_m": error_mean}
-    if len(est) and (record.extra or {}).get("posterior"):
-        # checked: a malformed posterior is refused naming its field
-        out.update(flight_calibration(record.posterior_trackers(), m, true_xy))
+    out: dict[str, Any] = {"matching": m, "error_mean_m": error_mean, "posterior_paired": True}
+    trackers = (record.posterior_trackers() if len(est) and (record.extra or {}).get("posterior")
+                else None)  # checked: a malformed posterior is refused naming its field
+    if trackers is not None and len(trackers) == len(est):
+        out.update(flight_calibration(trackers, m, true_xy))
     else:
+        # The agent dumps the particles before its final flush, which may
+        # merge trackers: without one tracker per estimate there is no
+        # pairing, and the spread and coverage of the flight are unknown.
+        out["posterior_paired"] = trackers is None and not len(est)
         enc = m.n_encountered
         out.update(spread_m=np.full(len(true_xy), math.nan), covered=[None] * len(true_xy),
                    spread_rms_m=math.nan, n_covered=0,

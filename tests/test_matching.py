@@ -303,3 +303,15 @@ def test_the_demo_line_reports_missed_and_spurious_beside_the_rmse(capsys):
     assert "[30.0, 3.0, None]" in line and "encountered missed: 1" in line
     assert f"RMSE over the matched encountered: {math.sqrt((900 + 9) / 2):.1f} m" in line
     assert "spurious estimates: 1" in line and "90% region coverage: 0.33" in line
+
+
+def test_a_record_without_one_tracker_per_estimate_has_unknown_coverage():
+    from gdbn.inference.matching import score_flight
+
+    # two estimates, one recorded tracker (the final flush merged or split)
+    rec = _record([(100.0, 0.0), (400.0, 0.0)], [_tracker((100.0, 0.0), 5.0)],
+                  [(float(x), 0.0) for x in range(0, 501, 10)])
+    score = score_flight(rec, [_Jammer((100.0, 0.0)), _Jammer((400.0, 0.0))])
+    assert not score["posterior_paired"] and score["matching"].n_missed == 0
+    assert math.isnan(score["coverage"]) and math.isnan(score["spread_rms_m"])
+    assert np.isnan(score["error_mean_m"]).all()  # the means are not paired either
