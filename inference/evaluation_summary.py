@@ -118,6 +118,10 @@ def _localisation_metrics(prs: list[dict[str, Any]], seed: int) -> dict[str, tup
         values = [v[np.isfinite(v)] for v in values]
         if sum(v.size for v in values):
             out[metric] = _bootstrap(_pooled_rms(values), n, seed + offset)
+        elif enc.sum() > 0:
+            # encountered but none matched: NaN, so a check on it misses
+            # instead of vanishing
+            out[metric] = (math.nan, math.nan, math.nan)
     if enc.sum() > 0:
         covered = np.array([sum(bool(c) for c, hit in zip(r["jammer_covered_90"],
                                                           r["jammer_encountered"], strict=True)

@@ -315,3 +315,17 @@ def test_a_record_without_one_tracker_per_estimate_has_unknown_coverage():
     assert not score["posterior_paired"] and score["matching"].n_missed == 0
     assert math.isnan(score["coverage"]) and math.isnan(score["spread_rms_m"])
     assert np.isnan(score["error_mean_m"]).all()  # the means are not paired either
+
+
+def test_a_point_with_every_encountered_jammer_missed_fails_its_rmse_check():
+    from gdbn.inference.evaluation_summary import _localisation_metrics
+
+    rows = [{"n_encountered": 1, "n_jammers_missed": 1, "n_spurious": 1,
+             "jammer_encountered": [True], "jammer_estimate": [-1],
+             "jammer_error_m": [math.nan], "jammer_error_mean_m": [math.nan],
+             "jammer_spread_m": [math.nan], "jammer_covered_90": [None],
+             "loc_coverage_90": 0.0}]
+    out = _localisation_metrics(rows, seed=0)
+    # present and NaN: summarise's checks treat a non-finite value as a miss
+    assert math.isnan(out["loc_rmse_m"][0]) and out["jammers_missed"][0] == 1
+    assert out["loc_missed_fraction"][0] == 1.0 and out["loc_coverage_90"][0] == 0.0
