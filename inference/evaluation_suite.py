@@ -72,6 +72,12 @@ _POINT_METRICS: dict[str, str] = {
     "interference_ratio_vs_qlearning_insitu_learning": "pooled",
     "loc_rmse_m": "pooled",
     "loc_rmse_posterior_mean_m": "pooled",
+    # beside the RMSE over matched jammers: what it leaves out, and the agent's own limit
+    "n_jammers_missed": "mean",
+    "n_spurious": "mean",
+    "loc_missed_fraction": "pooled",
+    "loc_spread_rms_m": "pooled",
+    "loc_coverage_90": "pooled",
 }
 
 
