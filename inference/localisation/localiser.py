@@ -40,12 +40,13 @@ from gdbn.inference.localisation.particles import (
     _weighted_moments,
 )
 from gdbn.inference.localisation.priors import priors_from_world
+from gdbn.inference.localisation.regenerate import _Regeneration
 from gdbn.inference.localisation.smc import _TrackerUpdates
 
 __all__ = ["JammerLocaliser"]
 
 
-class JammerLocaliser(_TrackerUpdates):
+class JammerLocaliser(_TrackerUpdates, _Regeneration):
     """Online localisation of every jammer the UAV meets, one particle system per jammer.
 
     Feed it one observation per trajectory step with :meth:`observe`. An
@@ -70,7 +71,11 @@ class JammerLocaliser(_TrackerUpdates):
     which leave the posterior invariant. A block that no particle fits
     (every particle misses an observation by many sigma, e.g. the next
     boundary crossing falls just outside a ~1 m posterior patch) forces a
-    resample-move too.
+    resample-move too. When even that leaves the best particle far below any
+    fit the noise allows on the full history (a later touch pinned the jammer
+    where no particle is; gated model), the particles are regenerated from
+    the constraint the observations define (see
+    :mod:`~gdbn.inference.localisation.regenerate`).
 
     Parameters
     ----------
@@ -131,6 +136,17 @@ class JammerLocaliser(_TrackerUpdates):
         updates and Metropolis sweeps; float32 halves their cost and changes
         log-likelihoods by ~1e-6 relative (sums are accumulated in float64;
         particles, weights and the detection-time Pyro model stay float64).
+    regenerate : bool
+        Regenerate a collapsed tracker's particles from the constraint of its
+        jammed points and boundary contacts (gated model only).
+    regenerate_samples : int
+        Proposals drawn per regeneration (resampled down to ``n_particles``).
+    regenerate_min_gain_nats : float
+        A regeneration replaces the particles only when its best particle
+        beats the best old one by more than this on the same history; 10 nats
+        (a likelihood ratio of ~2e4) is far beyond the ~1 nat by which two
+        fits of the same mode differ, so an accepted regeneration found data
+        the old particles could not explain.
     seed : int
         Seed of every random choice (the guide runs on a forked global RNG).
 
@@ -146,6 +162,12 @@ class JammerLocaliser(_TrackerUpdates):
         Observations accepted.
     n_rescues_ : int
         Forced resample-moves after a block no particle fits.
+    n_regeneration_attempts_, n_regenerations_ : int
+        Collapses detected, and regenerations accepted.
+    regenerations_ : list of dict
+        One record per accepted regeneration: ``tracker``, ``step``,
+        ``deficit_nats`` (the collapse), ``gain_nats`` (best new minus best
+        old log-likelihood) and ``ess_draws`` (ESS of the weighted proposals).
 
     Notes
     -----
@@ -198,12 +220,16 @@ class JammerLocaliser(_TrackerUpdates):
         max_trackers: int = 50,
         theta_star_delta_nats: float = 1.0,
         compute_dtype: torch.dtype = torch.float32,
+        regenerate: bool = True,
+        regenerate_samples: int = 16384,
+        regenerate_min_gain_nats: float = 10.0,
         seed: int = 0,
     ):
         _check_localiser_args(
             n_particles, block_size, ess_threshold, n_mcmc_steps, defensive_prob,
             theta_star_delta_nats, compute_dtype,
         )
+        self._init_regeneration(regenerate, regenerate_samples, regenerate_min_gain_nats, seed)
         self.model = JammerModel(
             scenario,
             radius_prior_m=radius_prior_m,

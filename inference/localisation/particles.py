@@ -26,7 +26,10 @@ __all__ = ["systematic_resample"]
 
 
 def systematic_resample(
-    log_weights: Tensor, generator: torch.Generator, order: Tensor | None = None
+    log_weights: Tensor,
+    generator: torch.Generator,
+    order: Tensor | None = None,
+    n_out: int | None = None,
 ) -> Tensor:
     """Systematic resampling: indices of the particles kept, ``N * w_i`` copies each (+-1).
 
@@ -40,19 +43,23 @@ def systematic_resample(
         run of particles in that order (e.g. one mirror mode, once sorted
         along the axis between the modes) keeps its total weight to within
         ``1 / P``, so resampling cannot wipe out a mode by chance.
+    n_out : int, optional
+        Number of indices drawn (P by default): ``n_out * w_i`` copies each
+        (+-1), e.g. to resample a large weighted proposal down to P particles.
 
     Returns
     -------
-    LongTensor of shape (P,)
+    LongTensor of shape (n_out,)
     """
     n = log_weights.shape[0]
+    m = n if n_out is None else int(n_out)
     if order is None:
         order = torch.arange(n)
     w = torch.softmax(log_weights[order], 0)
     cdf = torch.cumsum(w, 0)
     cdf[-1] = 1.0
     u0 = torch.rand((), generator=generator, dtype=DTYPE)
-    positions = (u0 + torch.arange(n, dtype=DTYPE)) / n
+    positions = (u0 + torch.arange(m, dtype=DTYPE)) / m
     idx = torch.searchsorted(cdf, positions, right=True).clamp_(max=n - 1)
     return order[idx]
 
@@ -217,3 +224,5 @@ class _Tracker:
     theta_star_index: int = 0
     last_rescue: int = -(10**9)  # n_observed_ at the last forced move
     merged_into: int | None = None  # set when merged: the tracker stops (indices stay valid)
+    regen_deficit: float = -math.inf  # collapse deficit (nats) after the last regeneration try
+    regen_n_obs: int = 0  # history length at that try

@@ -228,9 +228,12 @@ class _TrackerUpdates:
                 force = True
                 tr.last_rescue = self.n_observed_
         resampled = self._maybe_resample_move(k, force=force)
+        # A collapse no move repairs (the data pin the jammer where no particle
+        # is): redraw the particles from the constraint the observations define.
+        regenerated = self._maybe_regenerate(k)
         self._refresh(tr)
         step = int(self._store.step[idx[-1]])
-        self._record(k, step, len(idx), resampled)
+        self._record(k, step, len(idx), resampled or regenerated)
         return [
             {
                 "event": "update",
@@ -238,7 +241,8 @@ class _TrackerUpdates:
                 "step": step,
                 "n_obs": len(idx),
                 "ess": _ess(tr.log_weights),
-                "resampled": resampled,
+                "resampled": resampled or regenerated,
+                "regenerated": regenerated,
             }
         ]
 
