@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from gdbn.datasets.channel import Channel
 from gdbn.datasets.expert import resample_polyline
 from gdbn.datasets.scenario import parse_scenario
 from gdbn.inference.localisation import JammerLocaliser, LocalisationError, simulate_sinr
@@ -239,3 +240,36 @@ def test_collapse_test_is_calibrated_on_the_truths_fit():
 def test_bad_regeneration_arguments_name_the_parameter(kwargs, name):
     with pytest.raises(LocalisationError, match=name):
         JammerLocaliser(scenario(), 10, **kwargs)
+
+
+def test_rejected_regeneration_changes_nothing_and_waits_for_new_jammed_evidence():
+    # Clear observations 5 dB below nominal on a ring just outside a localised
+    # disk fit no hypothesis (model mismatch): the collapse test fires, the
+    # regeneration cannot beat the old particles and is rejected, and without
+    # new jammed observations it is not retried. Its draws come from its own
+    # stream, so the flight is the one without regeneration.
+    sc = parse_scenario(
+        {
+            "schema": 1,
+            "targets": [{"position": [100.0, 100.0]}],
+            "jammers": [{"position": TRUTH.tolist(), "power_w": 0.5, "radius_m": 50.0}],
+        }
+    )
+    xy = resample_polyline(
+        np.array([(380, 500), (640, 500), (640, 640), (520, 640), (520, 380)], float), 1.0
+    )
+    z = simulate_sinr(sc, xy, np.random.default_rng(0))
+    angles = np.linspace(0, 6, 350)
+    ring = TRUTH + 58 * np.stack([np.cos(angles), np.sin(angles)], -1)
+    clear = parse_scenario({"schema": 1, "targets": [{"position": [100.0, 100.0]}]})
+    nominal = Channel(clear).nominal_sinr_db(torch.tensor(ring)).numpy()
+    runs = []
+    for regenerate in (True, False):
+        loc = JammerLocaliser(sc, 200, regenerate=regenerate, seed=0)
+        fly(loc, xy, z)
+        fly(loc, ring, nominal - 5.0)
+        runs.append(loc)
+    on, off = runs
+    assert on.n_regeneration_attempts_ == 1 and on.n_regenerations_ == 0
+    assert _history(on) == _history(off)
+    assert torch.equal(on.posterior(0)[1], off.posterior(0)[1])

@@ -224,5 +224,4 @@ class _Tracker:
     theta_star_index: int = 0
     last_rescue: int = -(10**9)  # n_observed_ at the last forced move
     merged_into: int | None = None  # set when merged: the tracker stops (indices stay valid)
-    regen_deficit: float = -math.inf  # collapse deficit (nats) after the last regeneration try
-    regen_n_obs: int = 0  # history length at that try
+    regen_n_jammed: int = -1  # jammed observations in the history at the last regeneration try

@@ -290,11 +290,13 @@ class _Regeneration:
         """Regenerate tracker ``k`` if its particles lost the data; whether they were replaced.
 
         Tried when the best particle's full-history deficit exceeds
-        :func:`collapse_threshold` and, since the last try, has grown by more
-        than the threshold of the observations added since (so a misfit no
-        regeneration repairs, e.g. a moving jammer, is not retried every
-        block). Accepted when the best regenerated particle beats the best old
-        one by more than ``regenerate_min_gain_nats`` on the same history.
+        :func:`collapse_threshold` and the tracker has gained jammed
+        observations since the last try: the proposal is built from them, so
+        without new ones a retry would redraw from the same constraint (and a
+        misfit no regeneration repairs, e.g. a moving jammer, would cost a try
+        every block). Accepted when the best regenerated particle beats the
+        best old one by more than ``regenerate_min_gain_nats`` on the same
+        history.
         """
         tr = self._trackers[k]
         if not (self.regenerate and self.model.gated):
@@ -304,7 +306,8 @@ class _Regeneration:
         deficit = collapse_deficit(tr.loglik, n_obs, sigma)
         if deficit <= collapse_threshold(n_obs):
             return False
-        if deficit - tr.regen_deficit <= collapse_threshold(n_obs - tr.regen_n_obs):
+        n_jammed = int(self._store.jammed[tr.hist_idx].sum())
+        if n_jammed <= tr.regen_n_jammed:
             return False
         self.n_regeneration_attempts_ += 1
         out = self._regenerated(k)
@@ -320,8 +323,7 @@ class _Regeneration:
                     {"tracker": k, "step": int(self._store.step[hist[-1]]),
                      "deficit_nats": deficit, "gain_nats": gain, "ess_draws": ess}
                 )
-        tr.regen_deficit = collapse_deficit(tr.loglik, len(tr.hist_idx), sigma)
-        tr.regen_n_obs = len(tr.hist_idx)
+        tr.regen_n_jammed = int(self._store.jammed[tr.hist_idx].sum())
         return accepted
 
     def _contacts(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
