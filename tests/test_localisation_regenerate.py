@@ -122,9 +122,10 @@ def particle_posterior(loc):
 
 
 @pytest.mark.statistical
-def test_regenerated_posterior_matches_the_exact_two_touch_posterior():
+@pytest.mark.parametrize("second_deg", [200.0, 215.0])
+def test_regenerated_posterior_matches_the_exact_two_touch_posterior(second_deg):
     sc = scenario()
-    xy = two_touch_path()
+    xy = two_touch_path(second_deg)
     z = simulate_sinr(sc, xy, np.random.default_rng(1))
     second = np.flatnonzero(np.hypot(*(xy - TRUTH).T) <= RADIUS_M)
     second = second[second > len(xy) // 2][0]  # first step inside the disk on touch 2

@@ -317,7 +317,7 @@ class _Regeneration:
             gain = float(ll.max()) - old_best
             if gain > self.regenerate_min_gain_nats:
                 accepted = True
-                self._install(k, xy, r, p, ll, hist, log_evidence)
+                self._install(k, xy, r, p, ll, hist, log_evidence, ess)
                 self.n_regenerations_ += 1
                 self.regenerations_.append(
                     {"tracker": k, "step": int(self._store.step[hist[-1]]),
@@ -406,8 +406,13 @@ class _Regeneration:
         ess = float(torch.exp(2.0 * norm - torch.logsumexp(2.0 * log_w, 0)))
         return xy[idx], r[idx], p[idx], ll[idx], hist, log_evidence, float(old.max()), ess
 
-    def _install(self, k, xy, r, p, ll, hist, log_evidence) -> None:
-        """Make the regenerated set tracker ``k``'s particles, then rejuvenate them."""
+    def _install(self, k, xy, r, p, ll, hist, log_evidence, ess) -> None:
+        """Make the regenerated set tracker ``k``'s particles, then rejuvenate them.
+
+        ``ess`` is the effective sample size of the weighted draws: the
+        resampled set holds about that many distinct points, so it gets the
+        sweeps a resample-move gives a collapse to that ESS.
+        """
         tr: _Tracker = self._trackers[k]
         tr.jammer_xy, tr.radius_m, tr.power_w, tr.loglik = xy, r, p, ll
         tr.log_weights = torch.full_like(tr.log_weights, -math.log(self.n_particles))
@@ -416,5 +421,7 @@ class _Regeneration:
         # importance estimate over the whole history replaces it.
         tr.log_evidence = log_evidence
         tr.n_resample += 1
-        # Resampled duplicates of the draws: the usual Metropolis sweeps spread them.
-        self._move(k)
+        # Resampled duplicates of the draws: Metropolis sweeps spread them, one
+        # extra set per decade of ESS below P (as after a collapse in smc).
+        decades = math.log10(self.n_particles / min(max(ess, 1.0), self.n_particles))
+        self._move(k, round(self.n_mcmc_steps * (1.0 + decades)))
