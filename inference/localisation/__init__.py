@@ -12,9 +12,11 @@ noise of the channel. Two inference engines share it:
   resample-move SMC particle system per detected jammer, started by
   importance sampling with a detection guide, updated on blocks of new
   observations, resampled and moved with Metropolis sweeps that leave the
-  posterior invariant (checked by :func:`sbc`). theta* of eq. (20) is the
-  weighted medoid of the particles within ``theta_star_delta_nats`` of the
-  least cumulative abnormality A^jam.
+  posterior invariant (checked by :func:`sbc`); a tracker whose particles
+  all miss the data (a likelihood collapse) is regenerated from the
+  constraint its jammed points and boundary contacts define. theta* of
+  eq. (20) is the weighted medoid of the particles within
+  ``theta_star_delta_nats`` of the least cumulative abnormality A^jam.
 - :func:`importance_posterior`, for a user's own SINR trace: the model
   conditioned with ``pyro.condition`` and run with ``pyro.infer.Importance``
   (the detection guide as proposal), priors from a fitted bundle
@@ -23,8 +25,9 @@ noise of the channel. Two inference engines share it:
 Files by responsibility: ``priors`` (type and position priors), ``likelihood``
 (predicted SINR, hot-path terms), ``model`` (the Pyro program), ``guide``
 (detection-time proposal), ``particles`` (resampling, theta*, storage),
-``smc`` (tracker updates), ``localiser`` (the online API), ``posterior``
-(Importance on a user's trace), ``sbc`` (simulation and calibration).
+``smc`` (tracker updates), ``regenerate`` (collapse test and constraint
+sampler), ``localiser`` (the online API), ``posterior`` (Importance on a
+user's trace), ``sbc`` (simulation and calibration).
 
 Examples
 --------
