@@ -320,7 +320,7 @@ class _Regeneration:
                 self._install(k, xy, r, p, ll, hist, log_evidence, ess)
                 self.n_regenerations_ += 1
                 self.regenerations_.append(
-                    {"tracker": k, "step": int(self._store.step[hist[-1]]),
+                    {"tracker": k, "step": int(self._store.step[self._store.n - 1]),
                      "deficit_nats": deficit, "gain_nats": gain, "ess_draws": ess}
                 )
         tr.regen_n_jammed = int(self._store.jammed[tr.hist_idx].sum())
