@@ -13,7 +13,7 @@ from gdbn.cli._common import EXIT_USAGE, MAX_FLIGHT_SEED, MAX_SEED, app
 
 # Each module registers its commands on `app` when imported, in the order
 # `gdbn --help` lists them.
-COMMAND_MODULES = ("scenario", "data", "training", "flight", "evaluation", "demo")
+COMMAND_MODULES = ("scenario", "data", "training", "flight", "evaluation", "demo", "rl")
 for _module in COMMAND_MODULES:
     importlib.import_module(f"gdbn.cli.{_module}")
 

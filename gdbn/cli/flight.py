@@ -18,7 +18,7 @@ from gdbn.cli._common import (
     strict_json,
 )
 
-POLICIES = ("bai", "expert", "unaware", "qlearning", "qlearning_insitu")
+POLICIES = ("bai", "expert", "unaware", "qlearning", "qlearning_insitu", "ppo", "dqn")
 
 
 @app.command("fly")
@@ -29,7 +29,8 @@ def fly(
     plot: Annotated[Path | None, typer.Option(help="Fig. 3-style plot (.png).")] = None,
     seed: Annotated[int, typer.Option(help="Seed of stochastic policies (>= 0).")] = 0,
     model: Annotated[
-        Path | None, typer.Option(help="World-model bundle (required for --policy bai).")
+        Path | None,
+        typer.Option(help="World-model bundle (--policy bai) or RL bundle (--policy ppo|dqn)."),
     ] = None,
 ) -> None:
     """Fly one mission with a policy and write its run record (schema 1)."""
@@ -45,6 +46,8 @@ def fly(
         fail("--model: required with --policy bai (a bundle written by `gdbn train`)")
     if policy == "bai" and not model.is_dir():
         fail(f"--model: {str(model)!r} is not a model bundle directory")
+    if policy in ("ppo", "dqn") and model is None:
+        fail(f"--model: required with --policy {policy} (a bundle written by `gdbn rl train`)")
     try:
         sc = load_scenario(scenario)
     except ScenarioError as exc:
@@ -68,6 +71,8 @@ def fly(
         # trained on the jammer prior, or by rehearsing the mission among its jammers
         training = "in_situ" if policy == "qlearning_insitu" else "prior"
         record = fly_qlearning(sc, random_state=seed, training=training)
+    elif policy in ("ppo", "dqn"):
+        record = _fly_rl(sc, model, policy)
     else:
         from gdbn.inference.baselines import fly_expert, fly_unaware
 
@@ -84,6 +89,21 @@ def fly(
     }
     typer.echo(json.dumps(summary, indent=2))
 
+
+
+def _fly_rl(sc, model: Path, policy: str):
+    """Fly a trained PPO/DQN bundle; a bad --model exits 2 naming the field."""
+    try:
+        from gdbn.inference.rl.bundle import RlBundleError
+        from gdbn.inference.rl.flight import fly_rl
+    except ImportError as exc:
+        fail(f"--policy: {exc}")
+    try:
+        return fly_rl(sc, model, policy)
+    except RlBundleError as exc:
+        fail(f"--model: {exc}")
+    except ValueError as exc:  # more targets than the policy's observation holds
+        fail(f"--scenario: {exc}")
 
 
 @app.command("diagnose")

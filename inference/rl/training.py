@@ -1,0 +1,245 @@
+"""Training the deep-RL baselines: PPO and DQN across missions of the world's prior.
+
+This module owns :func:`train_policy`: it builds (or resumes) a
+Stable-Baselines3 PPO or DQN on :class:`~gdbn.inference.rl.env.MissionEnv`
+fed by a mission sampler (fresh targets and jammers every episode), trains
+for a budget of timesteps (one timestep = one heading decision), writes a
+checkpoint bundle every ``checkpoint_every`` timesteps and the final bundle
+at the end (:mod:`gdbn.inference.rl.bundle`), and records the training
+curve. Rerun with the same output directory, it continues from the last
+checkpoint with the optimizer state and (DQN) the replay buffer; the random
+streams restart from a seed derived from ``(seed, timesteps done)``, so a
+resumed run is not bit-identical to an uninterrupted one (docs/design.md,
+"State dicts").
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+
+from gdbn.inference.rl.bundle import (
+    ALGOS,
+    RlBundleError,
+    build_model,
+    load_bundle,
+    read_manifest,
+    replace_dir,
+    save_bundle,
+)
+from gdbn.inference.rl.env import ENV_DEFAULTS
+
+__all__ = ["DEFAULT_HYPERPARAMS", "DEFAULT_NET_ARCH", "train_policy"]
+
+# Chosen once, not tuned (a baseline in its library's customary settings):
+# SB3's defaults, with gamma 0.999 because a mission lasts ~300-400
+# decisions, a smaller PPO rollout, and DQN's exploration and target-update
+# schedules scaled to budgets of 10^5 timesteps.
+DEFAULT_HYPERPARAMS: dict[str, dict[str, Any]] = {
+    "ppo": {
+        "learning_rate": 3e-4, "n_steps": 1024, "batch_size": 64, "n_epochs": 10,
+        "gamma": 0.999, "gae_lambda": 0.95, "clip_range": 0.2, "ent_coef": 0.01,
+    },
+    "dqn": {
+        "learning_rate": 1e-4, "buffer_size": 100_000, "learning_starts": 1000,
+        "batch_size": 64, "train_freq": 4, "gradient_steps": 1,
+        "target_update_interval": 2000, "exploration_fraction": 0.3,
+        "exploration_final_eps": 0.05, "gamma": 0.999,
+    },
+}
+DEFAULT_NET_ARCH: dict[str, Any] = {"ppo": {"pi": [64, 64], "vf": [64, 64]}, "dqn": [64, 64]}
+_CHECKPOINTS = "checkpoints"
+
+
+class _TrainingMonitor(BaseCallback):
+    """Progress reports, the training curve and periodic checkpoints (an SB3 callback)."""
+
+    def __init__(self, save: Callable[[str], None], every: int, report: Callable | None,
+                 curve: dict[str, list]):
+        super().__init__()
+        self.save, self.every, self.report, self.curve = save, every, report, curve
+        self.last_saved = 0
+        self.objective = 0.0
+
+    def _on_training_start(self) -> None:
+        self.last_saved = self.num_timesteps
+
+    def _on_step(self) -> bool:
+        info = self.locals["infos"][0]
+        self.objective += float(info.get("objective", 0.0))
+        if self.locals["dones"][0]:
+            episode = info.get("episode", {})
+            for key, value in (("timestep", self.num_timesteps),
+                               ("return", round(float(episode.get("r", 0.0)), 4)),
+                               ("objective", round(self.objective, 4)),
+                               ("complete", bool(info.get("is_success", False)))):
+                self.curve[key].append(value)
+            self.objective = 0.0
+        if self.report is not None:
+            self.report(self.num_timesteps)
+        if self.num_timesteps - self.last_saved >= self.every:
+            self.save("checkpoint")
+            self.last_saved = self.num_timesteps
+        return True
+
+
+def _latest(out: Path) -> Path | None:
+    """Return the bundle to resume from: the final one or the newest checkpoint, the later."""
+    candidates = []
+    if (out / "manifest.json").exists():
+        candidates.append(out)
+    root = out / _CHECKPOINTS
+    if root.is_dir():
+        candidates += [p for p in root.iterdir() if (p / "manifest.json").exists()]
+    if not candidates:
+        return None
+    # a checkpoint and the final bundle can share a step count (PPO checkpoints before the
+    # rollout's update): the final bundle is the later one then
+    return max(candidates, key=lambda p: (read_manifest(p)["timesteps"], p == out))
+
+
+def _check_same_run(manifest: dict, wanted: dict) -> None:
+    """Refuse to resume another run's checkpoint; the message names the option that differs."""
+    pairs = [("algo", manifest["algo"], wanted["algo"]), ("seed", manifest.get("seed"),
+             wanted["seed"])]
+    pairs += [(k, manifest["training"].get(k), v) for k, v in wanted["training"].items()]
+    pairs += [(k, manifest["env"].get(k), v) for k, v in wanted["env"].items()]
+    for name, have, want in pairs:
+        if have != want:
+            raise RlBundleError(
+                f"{name}: the output directory holds a run with {name}={have!r}, "
+                f"asked for {want!r}; use another output directory"
+            )
+
+
+def _versions() -> dict[str, str]:
+    import stable_baselines3
+    import torch
+
+    import gdbn
+
+    return {"gdbn": gdbn.__version__, "stable_baselines3": stable_baselines3.__version__,
+            "torch": torch.__version__}
+
+
+def _wanted_run(algo, timesteps, seed, regions, jammers, checkpoint_every, hyperparameters,
+                env_settings) -> dict[str, Any]:
+    """Check :func:`train_policy`'s arguments; return the run's manifest entries."""
+    if algo not in ALGOS:
+        raise ValueError(f"algo: expected one of {ALGOS}, got {algo!r}")
+    for name, value, low in (("timesteps", timesteps, 1), ("seed", seed, 0),
+                             ("checkpoint_every", checkpoint_every, 1)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+            raise ValueError(f"{name}: expected an integer >= {low}, got {value!r}")
+    unknown = set(hyperparameters or {}) - set(DEFAULT_HYPERPARAMS[algo])
+    unknown |= set(env_settings or {}) - set(ENV_DEFAULTS)
+    if unknown:
+        raise ValueError(f"hyperparameters: unknown setting(s) {sorted(unknown)}")
+    return {
+        "algo": algo, "seed": int(seed),
+        "training": {"regions": int(regions), "jammers": int(jammers)},
+        "env": {**ENV_DEFAULTS, **(env_settings or {})},
+        "net_arch": DEFAULT_NET_ARCH[algo],
+        "hyperparameters": {**DEFAULT_HYPERPARAMS[algo], **(hyperparameters or {})},
+    }
+
+
+def _start(out: Path, wanted: dict[str, Any]) -> tuple[Any, int, float, dict[str, list]]:
+    """Build a fresh model, or resume the latest bundle in ``out``.
+
+    Returns the model, the timesteps already done, the wall time already
+    spent and the training curve so far; ``wanted`` takes the resumed run's
+    network and hyper-parameters.
+    """
+    latest = _latest(out)
+    if latest is None:
+        curve: dict[str, list] = {"timestep": [], "return": [], "objective": [], "complete": []}
+        return build_model(wanted, wanted["seed"]), 0, 0.0, curve
+    previous = read_manifest(latest, wanted["algo"])
+    _check_same_run(previous, wanted)
+    done = int(previous["timesteps"])
+    # fresh random streams for the rest of the run, derived from the seed and progress
+    resume_seed = int(np.random.SeedSequence([wanted["seed"], done]).generate_state(1)[0] >> 1)
+    model, previous = load_bundle(latest, wanted["algo"], seed=resume_seed)
+    wanted.update(net_arch=previous["net_arch"], hyperparameters=previous["hyperparameters"])
+    return model, done, float(previous["wall_time_s"]), previous["curve"]
+
+
+def train_policy(
+    algo: str,
+    out: str | Path,
+    *,
+    timesteps: int,
+    seed: int = 0,
+    regions: int = 10,
+    jammers: int = 3,
+    checkpoint_every: int = 10_000,
+    progress: Callable[[int, int], None] | None = None,
+    hyperparameters: dict[str, Any] | None = None,
+    env_settings: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Train (or resume) a PPO/DQN baseline on missions of the prior and write its bundle.
+
+    Parameters
+    ----------
+    algo : {"ppo", "dqn"}
+    out : path
+        Output directory: the final bundle, and ``checkpoints/step-<n>/``.
+    timesteps : int
+        Total budget in decisions (a rerun with a larger budget continues).
+    seed : int
+        Seed of the networks, the exploration and the mission stream.
+    regions, jammers : int
+        N and J of the training missions (``random_scenario``).
+    checkpoint_every : int
+        Write a checkpoint every this many timesteps.
+    progress : callable, optional
+        ``progress(done, total)`` after every timestep.
+    hyperparameters, env_settings : dict, optional
+        Overrides of :data:`DEFAULT_HYPERPARAMS` and
+        :data:`~gdbn.inference.rl.env.ENV_DEFAULTS`.
+
+    Returns
+    -------
+    dict
+        The final manifest (``timesteps``, ``wall_time_s``, ``curve``, ...)
+        and ``resumed_from`` (timesteps of the checkpoint used, or 0).
+    """
+    out = Path(out)
+    wanted = _wanted_run(algo, timesteps, seed, regions, jammers, checkpoint_every,
+                         hyperparameters, env_settings)
+    model, done, wall0, curve = _start(out, wanted)
+    t0 = time.perf_counter()
+
+    def manifest() -> dict[str, Any]:
+        return {**wanted, "timesteps": int(model.num_timesteps),
+                "wall_time_s": round(wall0 + time.perf_counter() - t0, 3),
+                "versions": _versions(), "curve": curve,
+                "timestep_unit": "one heading decision (action_repeat env steps at most)"}
+
+    def save(kind: str) -> None:
+        if kind == "final":
+            save_bundle(model, out, manifest())
+            return
+        root = out / _CHECKPOINTS
+        name = f"step-{model.num_timesteps:012d}"
+        tmp = root / f".{name}.tmp"
+        save_bundle(model, tmp, manifest())
+        replace_dir(tmp, root / name)
+        for old in root.glob("step-*"):  # keep only the newest complete checkpoint
+            if old.name != name:
+                shutil.rmtree(old)
+
+    report = None if progress is None else (lambda n: progress(n, int(timesteps)))
+    if done < timesteps:
+        callback = _TrainingMonitor(save, int(checkpoint_every), report, curve)
+        model.learn(total_timesteps=int(timesteps) - done, callback=callback,
+                    reset_num_timesteps=False)
+    save("final")
+    return {**manifest(), "resumed_from": done}

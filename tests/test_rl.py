@@ -1,0 +1,263 @@
+"""Deep-RL baselines: the jammer-blind env, safetensors bundles, training, resume and flights.
+
+Training budgets here are tiny (one PPO rollout of 1024 decisions, 1100 DQN
+decisions): these tests check the plumbing end to end through the CLI, not
+that the policies learn; benchmarks/bench_rl.py trains them for real.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from gdbn.cli import app
+from gdbn.datasets.generator import random_scenario
+from gdbn.datasets.scenario import parse_scenario, save_scenario
+from gdbn.inference.records import RunRecord
+from gdbn.inference.rl.env import MissionEnv, _tour_length, prior_missions
+
+pytest.importorskip("stable_baselines3")
+
+runner = CliRunner()
+
+
+def invoke(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+def nearest_heading(obs, n_headings=8):
+    """A scripted policy: head for the first target slot if unvisited, else home."""
+    rel = obs[9:11] if obs[11] == 0 and obs[12] == 1 else obs[4:6]
+    k = int(np.round(math.atan2(rel[1], rel[0]) / (2 * math.pi / n_headings)))
+    return k % n_headings
+
+
+# ------------------------------------------------------------------ the env
+
+
+def test_observation_never_holds_the_jammers():
+    s = random_scenario(6, 3, 11)
+    data = s.to_dict()
+    data["jammers"] = [{"position": [100.0, 900.0], "power_w": 1.0}]
+    other = parse_scenario(data)
+    a, b = MissionEnv(s), MissionEnv(other)
+    oa, _ = a.reset()
+    ob, _ = b.reset()
+    assert oa.shape == ob.shape == (9 + 4 * 10,)
+    # SINR and its change (entries 6, 7) are the only entries jammers can move
+    keep = np.r_[0:6, 8:oa.size]
+    for k in (0, 1, 2, 3):
+        np.testing.assert_array_equal(oa[keep], ob[keep])
+        oa, *_ = a.step(k)
+        ob, *_ = b.step(k)
+
+
+def test_scripted_flight_completes_and_the_return_is_objective_plus_documented_terms():
+    s = random_scenario(5, 2, 3)
+    # gamma 1: the shaping telescopes to Phi(end) - Phi(start) = lambda_1 * tour0 exactly
+    env = MissionEnv(s, gamma=1.0)
+    obs, _ = env.reset()
+    total, objective, done = 0.0, 0.0, False
+    while not done:
+        obs, r, terminated, truncated, info = env.step(nearest_heading(obs))
+        total += r
+        objective += info["objective"]
+        done = terminated or truncated
+    assert terminated and info["is_success"]
+    m = env.mission_env.run_metrics()
+    assert m["complete"] and sorted(m["visited"]) == list(range(5))
+    assert objective == pytest.approx(m["objective"], rel=1e-12)
+    lam, step_m, scale = 1.0, 1.0, 10.0  # the scenario's lambda_1, step_m; macro-step 10 m
+    charge = lam * (m["n_steps"] * step_m - m["path_length_m"])
+    tour0 = _tour_length(env.mission_env.start_xy, env.mission_env.targets_xy,
+                         env.mission_env.start_xy)
+    # float64 sums over ~300 decisions: 1e-9 relative is far above rounding
+    assert total * scale == pytest.approx(-(m["objective"] + charge) + lam * tour0, rel=1e-9)
+
+
+def test_prior_missions_are_redrawn_every_episode_and_seeded():
+    env = MissionEnv(prior_missions(4, 2))
+    env.reset(seed=5)
+    first = env.mission_env.scenario
+    env.reset()
+    second = env.mission_env.scenario
+    assert first.seed != second.seed and first.seed >= 10**9
+    assert first.targets != second.targets and first.jammers != second.jammers
+    env.reset(seed=5)
+    assert env.mission_env.scenario == first
+
+
+def test_env_refuses_bad_input_naming_the_parameter():
+    with pytest.raises(ValueError, match="max_regions"):
+        MissionEnv(random_scenario(12, 1, 0))
+    with pytest.raises(ValueError, match="shaping"):
+        MissionEnv(random_scenario(3, 1, 0), shaping="bonus")
+    with pytest.raises(TypeError, match="missions"):
+        MissionEnv(3)
+    env = MissionEnv(random_scenario(3, 1, 0))
+    env.reset()
+    with pytest.raises(ValueError, match="action"):
+        env.step(8)
+
+
+# ------------------------------------------------ training, bundles, flights
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    import stable_baselines3
+    from stable_baselines3.common import save_util
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("SB3's zip format was used")
+
+    mp = pytest.MonkeyPatch()
+    for owner, name in ((save_util, "load_from_zip_file"), (save_util, "save_to_zip_file"),
+                        (stable_baselines3.PPO, "load"), (stable_baselines3.DQN, "load"),
+                        (stable_baselines3.PPO, "save"), (stable_baselines3.DQN, "save")):
+        mp.setattr(owner, name, refuse)
+    root = tmp_path_factory.mktemp("rl")
+    runs = {}
+    for algo, steps in (("ppo", 300), ("dqn", 1100)):
+        out = root / algo
+        r = invoke("rl", "train", "--algo", algo, "--timesteps", steps, "--seed", 3, "--out", out,
+                   "--regions", 6, "--jammers", 2, "--checkpoint-every", 500, "--no-progress")
+        assert r.exit_code == 0, r.output
+        runs[algo] = (out, json.loads(r.output))
+    yield root, runs, mp
+    mp.undo()
+
+
+def test_train_writes_safetensors_and_a_manifest_never_a_zip(trained):
+    root, runs, _ = trained
+    assert not list(root.rglob("*.zip"))
+    for algo, (out, summary) in runs.items():
+        manifest = json.loads((out / "manifest.json").read_text())
+        assert manifest["algo"] == algo and manifest["seed"] == 3
+        assert manifest["training"] == {"regions": 6, "jammers": 2}
+        assert manifest["observation_space"]["shape"] == [49]
+        assert manifest["action_space"] == {"n": 8}
+        for key in ("net_arch", "hyperparameters", "wall_time_s", "versions", "env", "curve"):
+            assert key in manifest
+        assert (out / "policy.safetensors").is_file()
+        assert (out / "optimizer.safetensors").is_file()
+        # PPO trains whole rollouts: 300 asked, one rollout of n_steps = 1024 flown
+        assert summary["timesteps"] == manifest["timesteps"] == (1024 if algo == "ppo" else 1100)
+    assert (runs["dqn"][0] / "replay_buffer.safetensors").is_file()
+
+
+def test_save_then_load_gives_identical_actions_and_optimizer(trained):
+    import torch
+
+    from gdbn.inference.rl.bundle import load_bundle, save_bundle
+
+    root, runs, _ = trained
+    obs = np.random.default_rng(0).normal(size=(64, 49)).astype(np.float32)
+    for algo, (out, _) in runs.items():
+        model, manifest = load_bundle(out, algo)
+        copy = save_bundle(model, root / f"{algo}-copy", manifest)
+        again, _ = load_bundle(copy, algo)
+        a1, _ = model.predict(obs, deterministic=True)
+        a2, _ = again.predict(obs, deterministic=True)
+        np.testing.assert_array_equal(a1, a2)
+        for k, v in model.policy.state_dict().items():
+            assert torch.equal(v, again.policy.state_dict()[k]), k
+        s1, s2 = model.policy.optimizer.state_dict(), again.policy.optimizer.state_dict()
+        assert s1["state"].keys() == s2["state"].keys() and s1["state"]
+        for i in s1["state"]:
+            for k, v in s1["state"][i].items():
+                assert torch.equal(v, s2["state"][i][k]), (i, k)
+    # the trained weights differ from a fresh init: training did update them
+    from gdbn.inference.rl.bundle import build_model
+
+    fresh = build_model(manifest, seed=3)
+    trained_sd = model.policy.state_dict()
+    assert any(not torch.equal(v, trained_sd[k]) for k, v in fresh.policy.state_dict().items())
+
+
+def test_rerun_resumes_from_the_last_checkpoint(trained):
+    root, runs, _ = trained
+    out = root / "dqn-resume"
+    shutil.copytree(runs["dqn"][0], out)
+    assert [p.name for p in (out / "checkpoints").iterdir()] == ["step-000000001000"]
+    for name in ("manifest.json", "policy.safetensors", "optimizer.safetensors"):
+        (out / name).unlink()  # as if interrupted after the checkpoint at 1000
+    r = invoke("rl", "train", "--algo", "dqn", "--timesteps", 1200, "--seed", 3, "--out", out,
+               "--regions", 6, "--jammers", 2, "--checkpoint-every", 500, "--no-progress")
+    assert r.exit_code == 0, r.output
+    summary = json.loads(r.output)
+    assert summary["resumed_from"] == 1000 and summary["timesteps"] == 1200
+    from gdbn.inference.rl.bundle import load_bundle
+
+    model, manifest = load_bundle(out, "dqn")
+    # SB3 calls the callback before it stores the step's transition, so the checkpoint at
+    # 1000 holds 999 transitions; the resumed run added its 200
+    assert model.num_timesteps == 1200 and manifest["replay_buffer"]["pos"] == 999 + 200
+    # another seed (or algo) is another run: refused, naming the option
+    r = invoke("rl", "train", "--algo", "dqn", "--timesteps", 1300, "--seed", 4, "--out", out,
+               "--regions", 6, "--jammers", 2, "--no-progress")
+    assert r.exit_code == 2 and "seed" in r.output
+
+
+def test_fly_writes_a_deterministic_schema_1_record(trained, tmp_path):
+    _, runs, _ = trained
+    s = random_scenario(6, 2, 200_001)
+    path = save_scenario(s, tmp_path / "s.json")
+    for algo, (out, _) in runs.items():
+        records = []
+        for k in (1, 2):
+            r = invoke("fly", "--policy", algo, "--model", out, "--scenario", path,
+                       "--out", tmp_path / f"{algo}{k}.json")
+            assert r.exit_code == 0, r.output
+            records.append(RunRecord.load(tmp_path / f"{algo}{k}.json"))
+        rec = records[0]
+        assert rec.policy == algo and rec.seed == 200_001
+        assert rec.trajectory == records[1].trajectory
+        assert len(rec.sinr_db) == len(rec.trajectory) > 1
+        assert rec.extra["rl"]["training_timesteps"] == (1024 if algo == "ppo" else 1100)
+        assert rec.extra["rl"]["decisions"] <= rec.extra["rl"]["decision_budget"]
+
+
+@pytest.mark.parametrize("case, field", [
+    ("missing", "--model"), ("empty", "manifest.json"), ("wrong_algo", "algo"),
+    ("not_rl", "format"), ("none", "--model"), ("too_many_targets", "--scenario"),
+])
+def test_fly_refuses_a_bad_model_naming_the_field(trained, tmp_path, case, field):
+    _, runs, _ = trained
+    sc = random_scenario(12 if case == "too_many_targets" else 4, 1, 5)
+    path = save_scenario(sc, tmp_path / "s.json")
+    model = runs["ppo"][0]
+    policy = "ppo"
+    if case == "missing":
+        model = tmp_path / "nope"
+    elif case == "empty":
+        model = tmp_path / "empty"
+        model.mkdir()
+    elif case == "wrong_algo":
+        policy = "dqn"
+    elif case == "not_rl":
+        model = tmp_path / "bundle"
+        model.mkdir()
+        (model / "manifest.json").write_text(json.dumps({"format": "gdbn-world-model"}))
+    args = ["fly", "--policy", policy, "--scenario", path, "--out", tmp_path / "r.json"]
+    if case != "none":
+        args += ["--model", model]
+    r = invoke(*args)
+    assert r.exit_code == 2, r.output
+    assert field in r.output and "Traceback" not in r.output
+    assert not (tmp_path / "r.json").exists()
+
+
+@pytest.mark.parametrize("args, field", [
+    (("--algo", "sac"), "--algo"), (("--timesteps", 0), "--timesteps"),
+    (("--regions", 0), "--regions"), (("--seed", -1), "--seed"),
+])
+def test_rl_train_refuses_bad_options(tmp_path, args, field):
+    r = invoke("rl", "train", "--out", tmp_path / "run", *args, "--no-progress")
+    assert r.exit_code == 2 and field in r.output
+    assert not (tmp_path / "run").exists()
