@@ -261,3 +261,30 @@ def test_rl_train_refuses_bad_options(tmp_path, args, field):
     r = invoke("rl", "train", "--out", tmp_path / "run", *args, "--no-progress")
     assert r.exit_code == 2 and field in r.output
     assert not (tmp_path / "run").exists()
+
+
+def test_a_tampered_manifest_is_refused_naming_the_field(trained, tmp_path):
+    from gdbn.inference.rl.bundle import RlBundleError, load_bundle
+
+    _, runs, _ = trained
+    bundle = tmp_path / "b"
+    shutil.copytree(runs["ppo"][0], bundle, ignore=shutil.ignore_patterns("checkpoints"))
+    manifest = json.loads((bundle / "manifest.json").read_text())
+    manifest["env"]["max_regions"] = 5  # an observation of 29 entries, not the weights' 49
+    (bundle / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(RlBundleError, match=r"observation_space\.shape"):
+        load_bundle(bundle, "ppo")
+    manifest["env"]["max_regions"] = 10
+    manifest["net_arch"] = {"pi": [32], "vf": [32]}
+    (bundle / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(RlBundleError, match="policy.safetensors"):
+        load_bundle(bundle, "ppo")
+
+
+def test_train_policy_refuses_unknown_settings(tmp_path):
+    from gdbn.inference.rl.training import train_policy
+
+    with pytest.raises(ValueError, match="hyperparameters"):
+        train_policy("ppo", tmp_path, timesteps=10, hyperparameters={"n_step": 8})
+    with pytest.raises(ValueError, match="timesteps"):
+        train_policy("dqn", tmp_path, timesteps=0)
