@@ -90,7 +90,7 @@ def _fly(task: tuple[int, int]) -> dict:
     records.update({algo: p.fly(s) for algo, p in _POLICIES.items()})
     return {"seed": seed, "jammers": len(s.jammers), **{
         name: {"i": r.total_interference_w, "complete": r.complete, "len": r.path_length_m,
-               "time": r.completion_time_s}
+               "time": r.completion_time_s, "visited": len(r.visited)}
         for name, r in records.items()}}
 
 
@@ -104,6 +104,10 @@ def _report(rows: list[dict], names: list[str]) -> dict:
             "interference_vs_unaware": i / iu if iu > 0 else None,
             "complete_rate": float(np.mean([r[name]["complete"] for r in rows])),
             "path_length_mean_m": float(np.mean([r[name]["len"] for r in rows])),
+            # an incomplete flight's interference is not comparable: read it with these
+            "visited_mean": float(np.mean([r[name]["visited"] for r in rows])),
+            "interference_complete_only_w": sum(r[name]["i"] for r in rows
+                                                if r[name]["complete"]),
             "by_jammers": {},
         }
         for j in range(1, 6):

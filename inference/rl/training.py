@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
+from gdbn.executors import limit_threads
 from gdbn.inference.rl.bundle import (
     ALGOS,
     RlBundleError,
@@ -239,7 +240,9 @@ def train_policy(
     report = None if progress is None else (lambda n: progress(n, int(timesteps)))
     if done < timesteps:
         callback = _TrainingMonitor(save, int(checkpoint_every), report, curve)
-        model.learn(total_timesteps=int(timesteps) - done, callback=callback,
-                    reset_num_timesteps=False)
+        # 64-unit networks on batches of 64: a second torch thread only adds contention
+        with limit_threads(1):
+            model.learn(total_timesteps=int(timesteps) - done, callback=callback,
+                        reset_num_timesteps=False)
     save("final")
     return {**manifest(), "resumed_from": done}
