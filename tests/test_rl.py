@@ -32,7 +32,7 @@ def invoke(*args):
 
 def nearest_heading(obs, n_headings=8):
     """A scripted policy: head for the first target slot if unvisited, else home."""
-    rel = obs[9:11] if obs[11] == 0 and obs[12] == 1 else obs[4:6]
+    rel = obs[10:12] if obs[13] == 0 and obs[14] == 1 else obs[4:6]
     k = int(np.round(math.atan2(rel[1], rel[0]) / (2 * math.pi / n_headings)))
     return k % n_headings
 
@@ -48,9 +48,9 @@ def test_observation_never_holds_the_jammers():
     a, b = MissionEnv(s), MissionEnv(other)
     oa, _ = a.reset()
     ob, _ = b.reset()
-    assert oa.shape == ob.shape == (9 + 4 * 10,)
-    # SINR and its change (entries 6, 7) are the only entries jammers can move
-    keep = np.r_[0:6, 8:oa.size]
+    assert oa.shape == ob.shape == (10 + 5 * 10,)
+    # SINR and its change (entries 7, 8) are the only entries jammers can move
+    keep = np.r_[0:7, 9:oa.size]
     for k in (0, 1, 2, 3):
         np.testing.assert_array_equal(oa[keep], ob[keep])
         oa, *_ = a.step(k)
@@ -140,7 +140,7 @@ def test_train_writes_safetensors_and_a_manifest_never_a_zip(trained):
         manifest = json.loads((out / "manifest.json").read_text())
         assert manifest["algo"] == algo and manifest["seed"] == 3
         assert manifest["training"] == {"regions": 6, "jammers": 2}
-        assert manifest["observation_space"]["shape"] == [49]
+        assert manifest["observation_space"]["shape"] == [60]
         assert manifest["action_space"] == {"n": 8}
         for key in ("net_arch", "hyperparameters", "wall_time_s", "versions", "env", "curve"):
             assert key in manifest
@@ -157,7 +157,7 @@ def test_save_then_load_gives_identical_actions_and_optimizer(trained):
     from gdbn.inference.rl.bundle import load_bundle, save_bundle
 
     root, runs, _ = trained
-    obs = np.random.default_rng(0).normal(size=(64, 49)).astype(np.float32)
+    obs = np.random.default_rng(0).normal(size=(64, 60)).astype(np.float32)
     for algo, (out, _) in runs.items():
         model, manifest = load_bundle(out, algo)
         copy = save_bundle(model, root / f"{algo}-copy", manifest)
@@ -270,7 +270,7 @@ def test_a_tampered_manifest_is_refused_naming_the_field(trained, tmp_path):
     bundle = tmp_path / "b"
     shutil.copytree(runs["ppo"][0], bundle, ignore=shutil.ignore_patterns("checkpoints"))
     manifest = json.loads((bundle / "manifest.json").read_text())
-    manifest["env"]["max_regions"] = 5  # an observation of 29 entries, not the weights' 49
+    manifest["env"]["max_regions"] = 5  # an observation of 35 entries, not the weights' 60
     (bundle / "manifest.json").write_text(json.dumps(manifest))
     with pytest.raises(RlBundleError, match=r"observation_space\.shape"):
         load_bundle(bundle, "ppo")

@@ -40,6 +40,8 @@ ENV_DEFAULTS: dict[str, Any] = {
 _SEED_LOW = 10**9
 # SINR offsets are divided by this (dB) in the observation: Gamma_min +- 20 dB maps to +-1.
 _SINR_SCALE_DB = 20.0
+# Observation layout: 10 entries about the UAV and home, then 5 per target slot.
+_HEAD, _SLOT = 10, 5
 
 
 def prior_missions(n_regions: int, n_jammers: int) -> Callable[[np.random.Generator], Scenario]:
@@ -110,12 +112,15 @@ class MissionEnv(gym.Env):
     macro-step, the UAV flies straight at it and lands on it; the decision
     ends early at a visit.
 
-    **Observation** -- ``Box(-inf, inf, (9 + 4 max_regions,), float32)``:
-    position and start (divided by the area's size), start minus position,
+    **Observation** -- ``Box(-inf, inf, (10 + 5 max_regions,), float32)``:
+    position and start (divided by the area's size), the unit vector from
+    the UAV to the start and that distance (divided by the area's diagonal),
     ``(SINR - Gamma_min) / 20 dB`` and its change since the previous
     decision, the fraction of the decision budget used, then one slot per
-    target: target minus position (divided by the area), visited flag,
-    present flag (0 in padding slots). Slots list the unvisited targets
+    target: unit vector from the UAV to the target, distance (divided by the
+    diagonal), visited flag, present flag (0 in padding slots). Directions
+    are unit vectors rather than raw offsets so every input of the network
+    is of order one whatever the distance. Slots list the unvisited targets
     nearest first, then the visited ones, then padding, so the first slot is
     always the nearest unvisited target. Jammers appear nowhere.
 
@@ -191,7 +196,7 @@ class MissionEnv(gym.Env):
         headings[np.abs(headings) < 1e-12] = 0.0  # the DiscreteHeadingWrapper's vectors
         self.headings = headings
         self.action_space = gym.spaces.Discrete(self.n_headings)
-        dim = 9 + 4 * self.max_regions
+        dim = _HEAD + _SLOT * self.max_regions
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(dim,), dtype=np.float32)
         self.mission_env: UavJammingEnv | None = None
         if isinstance(missions, Scenario):
@@ -226,7 +231,7 @@ class MissionEnv(gym.Env):
 
         Returns
         -------
-        observation : ndarray of shape (9 + 4 max_regions,), float32
+        observation : ndarray of shape (10 + 5 max_regions,), float32
         info : dict
         """
         super().reset(seed=seed)
@@ -261,7 +266,7 @@ class MissionEnv(gym.Env):
 
         Returns
         -------
-        observation : ndarray of shape (9 + 4 max_regions,), float32
+        observation : ndarray of shape (10 + 5 max_regions,), float32
         reward : float
             The three terms of the class notes, in units of a free decision.
         terminated : bool
@@ -335,19 +340,23 @@ class MissionEnv(gym.Env):
     def _vector(self, dsinr_db: float) -> np.ndarray:
         here = self.mission_env.position
         area = self._area
+        diag = float(np.hypot(*area))
         n = len(self._targets)
         unvisited = self._unvisited()
-        rel = (self._targets - here) / area
+        rel = self._targets - here
         dist = np.hypot(*rel.T)
         # unvisited nearest first, then visited nearest first
         order = np.lexsort((dist, ~unvisited))
-        slots = np.zeros((self.max_regions, 4))
-        slots[:n, 0:2] = rel[order]
-        slots[:n, 2] = ~unvisited[order]
-        slots[:n, 3] = 1.0
+        slots = np.zeros((self.max_regions, _SLOT))
+        slots[:n, 0:2] = rel[order] / np.maximum(dist[order], 1e-9)[:, None]
+        slots[:n, 2] = dist[order] / diag
+        slots[:n, 3] = ~unvisited[order]
+        slots[:n, 4] = 1.0
+        home = self._home - here
+        home_d = float(np.hypot(*home))
         sinr = float(self._obs["sinr_db"][0])
         head = [
-            *(here / area), *(self._home / area), *((self._home - here) / area),
+            *(here / area), *(self._home / area), *(home / max(home_d, 1e-9)), home_d / diag,
             (sinr - self._sinr_min) / _SINR_SCALE_DB, dsinr_db / _SINR_SCALE_DB,
             self._decisions / self.max_decisions,
         ]
