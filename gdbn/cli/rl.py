@@ -48,6 +48,8 @@ def train(
     jammers). Rerun with the same --out to continue from the last checkpoint
     (optimizer state and DQN replay buffer included); a larger --timesteps
     extends a finished run. Weights are safetensors beside manifest.json.
+    A timestep is one heading decision; PPO trains whole rollouts of 1024
+    decisions, so its budget rounds up to one.
     """
     # TODO(issue 15): `--world FILE` (missions from a world file's prior) once the world
     # loader of datasets/world.py lands; today missions come from random_scenario.
