@@ -12,7 +12,10 @@ path length, per-J figures, the training budget, wall time and steps/s, and
 the training curve (objective (5) and completion of the first and last tenth
 of the training episodes).
 
-Budget: 200_000 decisions per algorithm (full), 4_096 (quick). Run on its own:
+Budget: 500_000 decisions per algorithm (full), 4_096 (quick). Measured on the
+2-core machine with both trainings in parallel (one torch thread each): PPO
+~580 and DQN ~660 decisions/s, so the full budget takes ~13-15 min of training
+plus ~3-5 min of flights; too long for ``make bench``. Run on its own:
 ``python -m benchmarks.bench_rl [--quick] [--timesteps N] [--out DIR]``; with
 ``--out`` the bundles are kept and a rerun resumes them.
 """
@@ -29,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-FULL_TIMESTEPS = 200_000
+FULL_TIMESTEPS = 500_000
 QUICK_TIMESTEPS = 4_096
 ALGOS = ("ppo", "dqn")
 
