@@ -33,7 +33,7 @@ def _check_out(out: Path) -> None:
 def train(
     out: Annotated[Path, typer.Option(help="Run directory: bundle and checkpoints.")],
     algo: Annotated[str, typer.Option(help="ppo or dqn.")] = "ppo",
-    timesteps: Annotated[int, typer.Option(help="Budget in heading decisions (>= 1).")] = 200_000,
+    timesteps: Annotated[int, typer.Option(help="Budget in heading decisions (>= 1).")] = 500_000,
     seed: Annotated[int, typer.Option(help="Seed of networks, exploration, missions.")] = 0,
     regions: Annotated[int, typer.Option(help="Targets N per training mission.")] = 10,
     jammers: Annotated[int, typer.Option(help="Jammers J per training mission.")] = 3,
