@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 OUT ?= out
 
-.PHONY: install demo test bench paper lint clean
+.PHONY: install demo test bench bench-rl paper lint clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -37,3 +37,7 @@ lint: $(STAMP)
 
 clean:
 	rm -rf $(VENV) $(OUT) build dist *.egg-info
+
+# the deep-RL baselines at their stated budget (minutes per algorithm; not in make bench)
+bench-rl: $(STAMP)
+	$(BIN)/python -m benchmarks.bench_rl --out $(OUT)/bench_rl

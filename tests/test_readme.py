@@ -18,8 +18,8 @@ def python_blocks(text: str) -> list[str]:
 
 def test_the_readme_has_python_examples():
     blocks = python_blocks(README.read_text(encoding="utf-8"))
-    # one per use the README promises: a variant, ArviZ export, batch jobs
-    assert len(blocks) >= 3
+    # one per use the README promises: a variant, batch jobs, ArviZ export, worlds
+    assert len(blocks) >= 4
 
 
 def test_block_extraction_sees_every_block():
@@ -45,3 +45,7 @@ def test_readme_python_examples_run(tmp_path, monkeypatch, capsys):
     # one point x 2 seeds x (expert, bai, and the unaware reference tour)
     assert namespace["report"].flights == 6
     assert namespace["idata"].posterior["jammer_x"].dims[:2] == ("chain", "draw")
+    # the world's four jammer types are the model's tokens; the paper's mission differs in both
+    assert sorted(map(tuple, namespace["mixed"].motion.tokens_[1:].tolist())) == [
+        (30.0, 0.3), (30.0, 0.8), (70.0, 0.3), (70.0, 0.8)]
+    assert [d[0] for d in namespace["diffs"]] == ["jammers.radius_m", "jammers.power_w"]
