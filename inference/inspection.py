@@ -126,6 +126,38 @@ def _signal_summary(signal: Any) -> dict[str, Any]:
     }
 
 
+def _world_summary(model: Any) -> dict[str, Any]:
+    # The world the model was trained in (a dataset without one: the paper's).
+    from gdbn.datasets.world_check import trained_world
+
+    world = trained_world(model.training_.get("dataset_config", {}).get("world"))
+    data = world.to_dict()
+    return {
+        "paper": world.is_paper_world(),
+        "channel": data["channel"],
+        "jammers": data["jammers"],
+        "targets": data["targets"],
+        "uav_altitude_m": data["uav"]["altitude_m"],
+        "base_station": data["base_station"],
+    }
+
+
+def _format_world(w: dict[str, Any]) -> list[str]:
+    ch, jam, tg = w["channel"], w["jammers"], w["targets"]
+    return [
+        f"world ({'the paper' if w['paper'] else 'from a world file'}; docs/design.md, Worlds)",
+        f"  channel            jamming {ch['jamming']}, noise {_fmt(ch['noise_power_dbm'])} dBm, "
+        f"Gamma_min {_fmt(ch['sinr_min_db'])} dB, path loss exponent "
+        f"{_fmt(ch['path_loss_exponent'])}",
+        f"  jammer types       power_w {jam['power_w']} x radius_m {jam['radius_m']}, "
+        f"placement {jam['placement']}, speed_mps {jam['speed_mps']}, "
+        f"active_from_fraction {jam['active_from_fraction']}",
+        f"  targets            appear_fraction {_fmt(tg['appear_fraction'])}; UAV at "
+        f"{_fmt(w['uav_altitude_m'])} m, CBS {w['base_station']['position']} "
+        f"{_fmt(w['base_station']['power_w'])} W",
+    ]
+
+
 def summarise_model(model: Any) -> dict[str, Any]:
     """Summarise a fitted world model as a strict-JSON dict.
 
@@ -143,7 +175,9 @@ def summarise_model(model: Any) -> dict[str, Any]:
     Returns
     -------
     dict
-        ``training`` (dataset path, manifest checksum, missions, dataset
+        ``world`` (the world trained in: channel, jammer prior, targets,
+        UAV altitude, CBS; ``paper`` when it is the paper's), ``training``
+        (dataset path, manifest checksum, missions, dataset
         config, random_state, options, fit seconds), ``plan`` (edge letters,
         observed transitions, cost weight ``beta`` and its calibration),
         ``motion`` (tokens with ``radius_m``, ``power_w``, legs, prior and
@@ -152,6 +186,7 @@ def summarise_model(model: Any) -> dict[str, Any]:
         numbers are None, so ``json.dumps(..., allow_nan=False)`` holds.
     """
     return _plain({
+        "world": _world_summary(model),
         "training": _training_summary(model),
         "plan": _plan_summary(model.plan),
         "motion": _motion_summary(model.motion),
@@ -232,6 +267,8 @@ def format_summary(summary: dict[str, Any]) -> str:
     """
     p, m, s = summary["plan"], summary["motion"], summary["signal"]
     lines = [f"world-model bundle {summary.get('model', '')}".rstrip()]
+    if "world" in summary:
+        lines += _format_world(summary["world"])
     lines += _format_training(summary["training"])
     lines += [
         "plan (Dictionary 1)",

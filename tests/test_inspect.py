@@ -237,3 +237,36 @@ def test_wrongly_typed_meta_or_array_spec_exits_2(trail, bundle, tmp_path):
         r = invoke("inspect", copy)
         assert r.exit_code == 2 and "MODEL" in r.output, (replacement, r.output, r.exception)
         assert "Traceback" not in r.output
+
+
+def test_the_world_trained_in_is_shown(bundle, world):
+    from gdbn.datasets.world import PAPER_WORLD
+    from gdbn.inference.inspection import format_summary, summarise_model
+
+    r = invoke("inspect", bundle, "--json")
+    shown = json.loads(r.stdout)["world"]
+    assert shown["paper"] is True and shown["channel"]["jamming"] == "gated"
+    assert shown["jammers"]["power_w"] == [0.2, 0.5, 1.0]
+    assert "world (the paper" in invoke("inspect", bundle).stdout
+    # a model trained in another world shows that world's channel and jammer prior
+    other = PAPER_WORLD.to_dict()
+    other["channel"]["jamming"] = "physical"
+    other["jammers"]["radius_m"] = [30.0, 70.0]
+    trained = WorldModel(plan=world.plan, motion=world.motion, signal=world.signal,
+                         training_={**world.training_, "dataset_config": {
+                             **world.training_["dataset_config"], "world": other}})
+    summary = summarise_model(trained)
+    assert summary["world"]["paper"] is False
+    assert summary["world"]["jammers"]["radius_m"] == [30.0, 70.0]
+    text = format_summary(summary)
+    assert "jamming physical" in text and "radius_m [30.0, 70.0]" in text
+
+
+def test_a_tampered_world_exits_2_naming_it(bundle, tmp_path):
+    copy = tmp_path / "model"
+    shutil.copytree(bundle, copy)
+    manifest = json.loads((copy / "manifest.json").read_text())
+    manifest["meta"]["training"]["dataset_config"]["world"] = {"schema": 1, "colour": "red"}
+    (copy / "manifest.json").write_text(json.dumps(manifest))
+    r = invoke("inspect", copy)
+    assert r.exit_code == 2 and "colour" in r.output
