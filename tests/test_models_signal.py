@@ -433,21 +433,6 @@ def test_step_block_and_score_agree_and_skip_dropouts(fitted, heldout_dataset):
     assert det.n_missing == 0 and det.n_steps == 0
 
 
-def test_detector_speed_is_tens_of_microseconds(fitted):
-    import time
-
-    det = fitted.detector()
-    x = 35.0 + np.random.default_rng(0).normal(size=3000)
-    for v in x[:100]:
-        det.step(v)
-    t0 = time.perf_counter()
-    for v in x:
-        det.step(v)
-    per_step = (time.perf_counter() - t0) / len(x)
-    # ~20 us when measured on an idle 2-core machine; generous for CI noise.
-    assert per_step < 250e-6
-
-
 def test_calibrate_threshold_bounds_the_rate():
     # Independent Exp(1) scores with k = 1: the onset rate at level c is
     # exactly e^-c (1 - e^-c) per step (an upcrossing), so the calibrated

@@ -1,7 +1,6 @@
 import json
 import subprocess
 import sys
-import time
 
 import pytest
 
@@ -106,12 +105,18 @@ def test_file_errors(tmp_path):
         load_scenario(toml)
 
 
-def test_huge_lists_are_refused_quickly():
+def test_huge_lists_are_refused_quickly(monkeypatch):
+    # Refused before element-wise validation: the schema is never asked to
+    # validate the 200 000 entries (checked structurally, not by wall clock).
+    from gdbn.datasets.scenario import Scenario
+
+    def no_validation(*args, **kwargs):
+        raise AssertionError("the huge list reached element-wise validation")
+
+    monkeypatch.setattr(Scenario, "model_validate", no_validation)
     data = {"schema": 1, "targets": [{"position": [1.0, 1.0]}] * 200_000}
-    t0 = time.perf_counter()
     with pytest.raises(ScenarioError, match="at most 1000"):
         parse_scenario(data)
-    assert time.perf_counter() - t0 < 1.0
 
 
 def test_scenario_is_immutable():
@@ -187,17 +192,19 @@ def _point_segment_distance(p, a, b):
 
 
 def test_validation_does_not_import_torch(tmp_path):
+    # What makes a rejection fast is what it does not load: torch, pyro and
+    # pyarrow (about 2 s); checked by module, not by a wall-clock limit that a
+    # loaded machine would miss.
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"schema": 1, "targets": [], "jammers": [{"power_w": -1}]}))
     code = (
-        "import sys, time; t=time.perf_counter()\n"
+        "import sys\n"
         "from typer.testing import CliRunner\n"
         "from gdbn.cli import app\n"
         f"r = CliRunner().invoke(app, ['scenario', 'check', {str(bad)!r}])\n"
-        "print(r.exit_code, 'torch' in sys.modules, time.perf_counter() - t)\n"
+        "print(r.exit_code, *(m in sys.modules for m in ('torch', 'pyro', 'pyarrow')))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    exit_code, torch_loaded, seconds = out.stdout.split()
+    exit_code, *heavy = out.stdout.split()
     assert exit_code == "2"
-    assert torch_loaded == "False"
-    assert float(seconds) < 1.0
+    assert heavy == ["False", "False", "False"]
