@@ -1,9 +1,12 @@
-"""The ground-to-air channel of Section II as batched torch functions.
+"""The ground-to-air channel of Section II along paths, as batched torch functions.
 
-This module owns eqs. (1)-(4) and (6): path loss, LoS probability (fixed or
-elevation sigmoid), received CBS power, per-jammer interference I_j, the gated
-indicator beta_j(t), the SINR in linear and dB form, its discrete derivative
-along a path, and the noisy SINR the UAV measures.
+This module owns the torch face of eqs. (1)-(4) and (6) -- path loss, LoS
+probability (fixed or elevation sigmoid), received CBS power, per-jammer
+interference I_j, the gated indicator beta_j(t), the SINR in linear and dB
+form -- evaluated along paths against a scenario's moving and switching
+jammers, the SINR's discrete derivative along a path, and the noisy SINR the
+UAV measures. The equations themselves are :mod:`gdbn.datasets.physics`'s;
+this module supplies the geometry (distances, jammer positions, activity).
 
 Every function broadcasts over leading dimensions: positions have shape
 ``(..., 2)`` and the result has the broadcast leading shape. Jammer
@@ -23,6 +26,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
+from gdbn.datasets import physics
 from gdbn.datasets.scenario import Scenario
 
 __all__ = [
@@ -51,17 +55,17 @@ def _t(x, dtype=DTYPE) -> Tensor:
 
 def db_to_linear(db: Tensor | float) -> Tensor:
     """Convert dB to a linear ratio, ``10^(db/10)``."""
-    return torch.pow(10.0, _t(db) / 10.0)
+    return physics.db_to_linear(_t(db))
 
 
 def linear_to_db(x: Tensor | float) -> Tensor:
     """Convert a linear ratio to dB, ``10 log10(x)``."""
-    return 10.0 * torch.log10(_t(x))
+    return physics.linear_to_db(_t(x))
 
 
 def dbm_to_watts(dbm: Tensor | float) -> Tensor:
     """Convert dBm to watts."""
-    return 1e-3 * db_to_linear(dbm)
+    return physics.dbm_to_watts(_t(dbm))
 
 
 def horizontal_distance(a: Tensor, b: Tensor) -> Tensor:
@@ -100,7 +104,7 @@ def distance_3d(uav_xy: Tensor, ground_xy: Tensor, altitude_m: float) -> Tensor:
 
 def path_loss(distance_m: Tensor, exponent: float) -> Tensor:
     """Distance-dependent factor ``|d|^-alpha`` of eqs. (1) and (3)."""
-    return torch.pow(_t(distance_m), -float(exponent))
+    return physics.path_loss(_t(distance_m), exponent)
 
 
 def los_probability(
@@ -128,12 +132,7 @@ def los_probability(
     Eq. (2).
     """
     d = distance_3d(uav_xy, bs_xy, altitude_m)
-    if model == "fixed":
-        return torch.full_like(d, float(p_los))
-    if model == "elevation":
-        theta_deg = torch.rad2deg(torch.asin(float(altitude_m) / d))
-        return 1.0 / (1.0 + a * torch.exp(-b * (theta_deg - a)))
-    raise ValueError(f"model: expected 'fixed' or 'elevation', got {model!r}")
+    return physics.los_probability(d, altitude_m, model, p_los=p_los, a=a, b=b)
 
 
 def received_power_w(
@@ -154,11 +153,9 @@ def received_power_w(
     -------
     Tensor of shape (...)
     """
-    g_los = 10.0 ** (-beta_los_db / 10.0)
-    g_nlos = 10.0 ** (-beta_nlos_db / 10.0)
-    gain = p_los * g_los + (1.0 - p_los) * g_nlos
+    gain = physics.los_gain(p_los, *physics.link_gains(beta_los_db, beta_nlos_db))
     d = distance_3d(uav_xy, bs_xy, altitude_m)
-    return float(power_w) * gain * path_loss(d, exponent)
+    return physics.received_power_w(float(power_w), gain, path_loss(d, exponent))
 
 
 def interference_w(
@@ -181,7 +178,7 @@ def interference_w(
     ----------
     Eq. (3).
     """
-    return _t(power_w) * path_loss(distance_3d(uav_xy, jammer_xy, altitude_m), exponent)
+    return physics.interference_w(_t(power_w), distance_3d(uav_xy, jammer_xy, altitude_m), exponent)
 
 
 def gated_indicator(uav_xy: Tensor, jammer_xy: Tensor, radius_m: Tensor) -> Tensor:
@@ -191,7 +188,7 @@ def gated_indicator(uav_xy: Tensor, jammer_xy: Tensor, radius_m: Tensor) -> Tens
     -------
     BoolTensor of shape (...)
     """
-    return horizontal_distance(uav_xy, jammer_xy) <= _t(radius_m)
+    return physics.gate(horizontal_distance(uav_xy, jammer_xy), _t(radius_m))
 
 
 def sinr_derivative_db(sinr_db: Tensor) -> Tensor:
@@ -226,21 +223,28 @@ class ChannelTrace(NamedTuple):
         beta_j(t); False while a jammer is not yet active.
     sinr_db : Tensor of shape (..., T)
         True SINR of eq. (4) in dB.
+    jamming : {"gated", "physical"}
+        The world's jamming model: which interference the SINR feels.
     """
 
     signal_w: Tensor
     interference_w: Tensor
     jammed: Tensor
     sinr_db: Tensor
+    jamming: str = "gated"
 
     @property
     def effective_interference_w(self) -> Tensor:
-        """Sum over jammers of I_j beta_j, shape (..., T): the objective's summand."""
-        return (self.interference_w * self.jammed).sum(-1)
+        """Interference the SINR feels, shape (..., T): the summand of objective (5).
+
+        ``sum_j I_j beta_j`` under gated jamming, ``sum_j I_j`` under physical
+        jamming (docs/design.md, "Decisions on the paper's loose ends").
+        """
+        return physics.felt_interference_w(self.interference_w, self.jammed, self.jamming)
 
     @property
     def total_interference_w(self) -> Tensor:
-        """Total interference sum_t sum_j I_j beta_j of objective (5)."""
+        """Total interference of objective (5): the felt interference summed over steps."""
         return self.effective_interference_w.sum(-1)
 
     @property
@@ -267,6 +271,7 @@ class Channel:
         self.noise_w = float(dbm_to_watts(ch.noise_power_dbm))
         self.sinr_min_db = ch.sinr_min_db
         self.sinr_noise_db = ch.sinr_noise_db
+        self.jamming = ch.jamming
         self.gated = ch.jamming == "gated"
         self.los = ch.los
         jams = scenario.jammers
@@ -347,13 +352,13 @@ class Channel:
             inter = interference_w(uav, jxy, self.jammer_power_w, self.altitude_m, self.exponent)
             jammed = gated_indicator(uav, jxy, self.jammer_radius_m) & active
             inter = inter * active
-            felt = (inter * jammed).sum(-1) if self.gated else inter.sum(-1)
+            felt = physics.felt_interference_w(inter, jammed, self.jamming)
         else:
             inter = signal.new_zeros(signal.shape + (0,))
             jammed = torch.zeros(signal.shape + (0,), dtype=torch.bool)
             felt = torch.zeros_like(signal)
-        sinr_db = linear_to_db(signal / (felt + self.noise_w))
-        return ChannelTrace(signal, inter, jammed, sinr_db)
+        sinr_db = physics.sinr_db(signal, felt, self.noise_w)
+        return ChannelTrace(signal, inter, jammed, sinr_db, self.jamming)
 
     def measure(self, sinr_db: Tensor, generator: torch.Generator) -> Tensor:
         """SINR the UAV measures: the truth plus N(0, sinr_noise_db^2) in dB.

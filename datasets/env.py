@@ -13,9 +13,11 @@ are re-exported here.
 Time convention: ``reset`` places the UAV at the start at step 0; the k-th
 action moves it to its position at step k, where the channel is evaluated with
 the jammers' positions and activity at step k. The per-step reward is
-``-(lambda_1 * moved_m + lambda_2 * sum_j I_j(k) beta_j(k))``, so the return of
-an episode of T steps is minus objective (5) summed over t = 1..T along the
-flown path (distances horizontal: the UAV flies at constant altitude).
+``-(lambda_1 * moved_m + lambda_2 * I(k))`` with ``I(k)`` the interference the
+SINR feels (``sum_j I_j(k) beta_j(k)`` under gated jamming, ``sum_j I_j(k)``
+under physical jamming), so the return of an episode of T steps is minus
+objective (5) summed over t = 1..T along the flown path (distances
+horizontal: the UAV flies at constant altitude).
 
 Importing this module registers the id ``"gdbn/UavJamming-v0"`` with
 Gymnasium, so ``gymnasium.make("gdbn/UavJamming-v0", scenario=...)`` works.
@@ -30,6 +32,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from gdbn.datasets import physics
 from gdbn.datasets.headings import DiscreteHeadingWrapper
 from gdbn.datasets.point_channel import PointChannel, PointSample
 from gdbn.datasets.scenario import Scenario
@@ -234,9 +237,12 @@ class UavJammingEnv(gym.Env):
         g_min, g_max = ch.gain_range()
         pb = float(self.scenario.base_station.power_w)
         d_far = math.sqrt(width**2 + height**2 + h**2)
-        i_max = sum(j.power_w for j in self.scenario.jammers) * h ** (-alpha)
-        hi = 10.0 * math.log10(pb * g_max * h ** (-alpha) / ch.noise_w)
-        lo = 10.0 * math.log10(pb * g_min * d_far ** (-alpha) / (ch.noise_w + i_max))
+        i_max = physics.interference_w(sum(j.power_w for j in self.scenario.jammers), h, alpha)
+        hi = physics.sinr_db(physics.received_power_w(pb, g_max, physics.path_loss(h, alpha)), 0.0,
+                             ch.noise_w)
+        lo = physics.sinr_db(
+            physics.received_power_w(pb, g_min, physics.path_loss(d_far, alpha)), i_max, ch.noise_w
+        )
         margin = 10.0 * self.sinr_noise_db + 1.0
         return lo - margin, hi + margin
 
@@ -299,7 +305,9 @@ class UavJammingEnv(gym.Env):
         -------
         observation : dict
         reward : float
-            ``-(lambda_distance * moved_m + lambda_interference * sum_j I_j beta_j)``.
+            ``-(lambda_distance * moved_m + lambda_interference * I)``, ``I`` the
+            felt interference (``sum_j I_j beta_j`` under gated jamming,
+            ``sum_j I_j`` under physical jamming).
         terminated : bool
             The mission is complete and the UAV is home.
         truncated : bool
@@ -535,7 +543,10 @@ class UavJammingEnv(gym.Env):
         dict
             ``n_steps``; ``path_length_m`` (sum of the moves); the objective
             (5) terms summed over steps 1..T: ``total_interference_w``
-            (``sum_t sum_j I_j beta_j``, watts) and ``objective``
+            (the felt interference summed over steps, watts: ``sum_t sum_j I_j
+            beta_j`` under gated jamming, ``sum_t sum_j I_j`` under physical
+            jamming, docs/design.md, "Decisions on the paper's loose ends")
+            and ``objective``
             (``lambda_1 path_length_m + lambda_2 total_interference_w``, minus
             the return); ``jammed_steps`` (steps with any beta_j = 1);
             ``completion_time_s`` (path length / speed, as docs/design.md,

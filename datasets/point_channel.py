@@ -1,10 +1,11 @@
 """The channel at one point, in numpy: what a step-by-step simulator evaluates.
 
-This module owns :class:`PointChannel`, a numpy evaluation of eqs. (1)-(4) and
-(6) at a single point (the same equations as
-:class:`gdbn.datasets.channel.Channel`, tested equal to it, at a few
-microseconds instead of a torch call per step), and :class:`PointSample`,
-what it returns. It imports numpy only.
+This module owns :class:`PointChannel`, the evaluation of eqs. (1)-(4) and
+(6) at a single point (the equations of :mod:`gdbn.datasets.physics` on
+Python floats and small numpy arrays, as :class:`gdbn.datasets.channel.Channel`
+evaluates them on tensors, tested equal to it, at a few microseconds instead
+of a torch call per step), and :class:`PointSample`, what it returns. It
+imports numpy only.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from gdbn.datasets import physics
 from gdbn.datasets.scenario import Scenario
 
 __all__ = ["PointChannel", "PointSample"]
@@ -33,7 +35,10 @@ class PointSample(NamedTuple):
     sinr_db : float
         True SINR of eq. (4) in dB.
     effective_interference_w : float
-        ``sum_j I_j beta_j``, the summand of objective (5).
+        The interference the SINR feels, the summand of objective (5):
+        ``sum_j I_j beta_j`` under gated jamming, ``sum_j I_j`` under
+        physical jamming (docs/design.md, "Decisions on the paper's loose
+        ends").
     """
 
     signal_w: float
@@ -68,16 +73,15 @@ class PointChannel:
         self._alpha = float(ch.path_loss_exponent)
         self._bx, self._by = (float(v) for v in scenario.base_station.position)
         self._pb = float(scenario.base_station.power_w)
-        self._g_los = 10.0 ** (-ch.beta_los_db / 10.0)
-        self._g_nlos = 10.0 ** (-ch.beta_nlos_db / 10.0)
+        self._g_los, self._g_nlos = physics.link_gains(ch.beta_los_db, ch.beta_nlos_db)
         self._los = ch.los
         if ch.los.model == "fixed":
             p = float(ch.los.p_los)
-            self._fixed_gain: float | None = p * self._g_los + (1.0 - p) * self._g_nlos
+            self._fixed_gain: float | None = physics.los_gain(p, self._g_los, self._g_nlos)
         else:
             self._fixed_gain = None
-        self.noise_w = 1e-3 * 10.0 ** (ch.noise_power_dbm / 10.0)
-        self._gated = ch.jamming == "gated"
+        self.noise_w = physics.dbm_to_watts(ch.noise_power_dbm)
+        self._jamming = ch.jamming
         self._dt = float(scenario.step_duration_s)
         jams = scenario.jammers
         self.n_jammers = len(jams)
@@ -111,13 +115,9 @@ class PointChannel:
         d = math.sqrt(dx * dx + dy * dy + self._h2)
         gain = self._fixed_gain
         if gain is None:
-            a, b = self._los.a, self._los.b
-            theta_deg = math.degrees(math.asin(self.altitude_m / d))
-            arg = -b * (theta_deg - a)
-            # The paper's (a, b) = (150, 15) overflow exp(); the limit is P_LoS = 0.
-            p = 1.0 / (1.0 + a * math.exp(arg)) if arg < 700.0 else 0.0
-            gain = p * self._g_los + (1.0 - p) * self._g_nlos
-        return self._pb * gain * d ** (-self._alpha)
+            p = physics.elevation_los_probability(d, self.altitude_m, self._los.a, self._los.b)
+            gain = physics.los_gain(p, self._g_los, self._g_nlos)
+        return physics.received_power_w(self._pb, gain, physics.path_loss(d, self._alpha))
 
     def at(self, x: float, y: float, step: int) -> PointSample:
         """Evaluate the true channel with the UAV at ``(x, y)`` at time ``step``.
@@ -146,13 +146,13 @@ class PointChannel:
                 ux = x - self._jx0
                 uy = y - self._jy0
             h = np.sqrt(ux * ux + uy * uy)
-            inter = self._power * np.sqrt(h * h + self._h2) ** (-self._alpha)
-            jammed = h <= self._radius
+            inter = physics.interference_w(self._power, np.sqrt(h * h + self._h2), self._alpha)
+            jammed = physics.gate(h, self._radius)
             if not self._always_active:
                 active = self._active_from <= step
                 jammed &= active
                 inter = inter * active
-            effective = float(inter @ jammed)
-            felt = effective if self._gated else float(inter.sum())
-        sinr_db = 10.0 * math.log10(signal / (felt + self.noise_w))
+            # the objective's interference is the interference the SINR feels
+            felt = effective = physics.felt_interference_w(inter, jammed, self._jamming)
+        sinr_db = physics.sinr_db(signal, felt, self.noise_w)
         return PointSample(signal, inter, jammed, sinr_db, effective)

@@ -66,8 +66,13 @@ def test_gated_versus_physical():
     physical = Channel(scenario(jam, jamming="physical")).evaluate(far)
     assert not gated.jammed.any() and not physical.jammed.any()
     assert gated.sinr_db.item() > physical.sinr_db.item() + 10
-    # the metric is I_j * beta_j under both models
-    assert gated.total_interference_w.item() == physical.total_interference_w.item() == 0.0
+    # the objective's interference is the one the SINR feels (issue 13): the
+    # disk's under gated jamming, every jammer everywhere under physical jamming
+    assert gated.total_interference_w.item() == 0.0
+    i_far = 1.0 / (100.0**2 + 200.0**2)  # p d^-2 at 100 m horizontal, H = 200 m
+    assert physical.total_interference_w.item() == pytest.approx(i_far, rel=1e-12)
+    felt = physical.signal_w / 10 ** (physical.sinr_db / 10) - 1e-9  # S / Gamma - N
+    assert felt.item() == pytest.approx(physical.total_interference_w.item(), rel=1e-9)
 
 
 def test_distance_and_path_loss():

@@ -155,11 +155,11 @@ def test_radio_field_matches_channel(channel):
     trace = truth(sc, xy)
     f = _RadioField(sc)
     inter, viol = f.evaluate(xy)
-    # the objective's summand is gated under both models
+    # the objective's summand is the interference the SINR feels (issue 13):
+    # the disks' under gated jamming, every jammer's under physical jamming
     np.testing.assert_allclose(inter, trace.effective_interference_w.numpy(), rtol=1e-12)
-    np.testing.assert_allclose(f.interference_w(xy).sum(-1), inter, rtol=1e-12)
-    felt = inter if f.gated else f.interference_w(xy, gated=False).sum(-1)
-    sinr = 10 * np.log10(f.signal_w(xy) / (felt + f.noise_w))
+    np.testing.assert_allclose(f.interference_w(xy, gated=f.gated).sum(-1), inter, rtol=1e-12)
+    sinr = 10 * np.log10(f.signal_w(xy) / (inter + f.noise_w))
     np.testing.assert_allclose(sinr, trace.sinr_db.numpy(), rtol=1e-12, atol=1e-12)
     np.testing.assert_array_equal(viol, trace.sinr_db.numpy() < sc.channel.sinr_min_db)
 

@@ -18,6 +18,7 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
+from gdbn.datasets import physics
 from gdbn.datasets.expert.polyline import _segment_samples
 from gdbn.datasets.expert.radio import _RadioField
 
@@ -77,7 +78,7 @@ class GridPlanner:
         """Cost of one violating metre: ``1e4`` times the dearest nominal metre, plus one."""
         f = self.field
         dearest = self.lambda_distance + self.lambda_interference * float(
-            (f.jammer_power_w * f.altitude_m ** (-f.exponent)).sum()
+            physics.interference_w(f.jammer_power_w, f.altitude_m, f.exponent).sum()
         ) / self.step_m
         return _VIOLATION_WEIGHT * dearest + 1.0
 

@@ -25,10 +25,12 @@ Modelling choices (documented here once):
   is not flown and biases nothing but the cost's scale.
 - The H1 edge cost is ``lambda_distance * d_nm + lambda_interference *
   sum_t sum_j I_j beta_j(t)`` over the ``step_m`` samples of the straight edge
-  (the same samples :func:`resample_polyline` produces). As in the channel
-  and the environment, the objective's interference is gated by the disks
-  (eq. 6) under both jamming models; the physical model changes only the
-  SINR of (5d), which then feels every jammer.
+  (the same samples :func:`resample_polyline` produces), gated by the disks
+  (eq. 6) under both jamming models. Everywhere else -- the legs' costs, the
+  recorded objective -- the interference is the one the SINR feels, as in
+  the channel and the environment: under the physical model every jammer,
+  everywhere (docs/design.md, "Decisions on the paper's loose ends"); the
+  tour's edge costs stay gated there, a proxy (issue 13, item 2).
 - The expert plans over the targets live at step 0 (``appear_step == 0``);
   targets that appear later are not part of its tour. Node ids in ``order``
   and ``tour`` stay the scenario's (0 = start, i = ``targets[i - 1]``).
@@ -48,6 +50,7 @@ import math
 
 import numpy as np
 
+from gdbn.datasets import physics
 from gdbn.datasets.expert.demonstration import Demonstration, _Leg
 from gdbn.datasets.expert.grid import GridPlanner
 from gdbn.datasets.expert.polyline import (
@@ -254,7 +257,7 @@ class ExpertPlanner:
             norm = np.hypot(away[:, 0], away[:, 1])
             away = np.where(norm[:, None] > 0, away / np.where(norm > 0, norm, 1.0)[:, None], 0.0)
             far = f.jammer_xy + f.radius_m[:, None] * away
-            worst = f.jammer_power_w * f.altitude_m ** (-f.exponent)
+            worst = physics.interference_w(f.jammer_power_w, f.altitude_m, f.exponent)
             self._forbidden = f.violation(f.signal_w(far), worst)
         return self._forbidden
 

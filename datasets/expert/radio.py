@@ -1,16 +1,17 @@
-"""The expert's radio field: eqs. (1)-(4) and (6) in numpy for static jammers.
+"""The expert's radio field: eqs. (1)-(4) and (6) on numpy grids for static jammers.
 
-This module owns :class:`_RadioField`, the numpy twin of
+This module owns :class:`_RadioField`, the numpy face of
 :class:`~gdbn.datasets.channel.Channel` the planner evaluates at tens of
-thousands of points per mission, and the sparse evaluation of the objective's
-gated interference along many straight segments (the H1 edge costs of
-eq. 7).
+thousands of points per mission (the equations are
+:mod:`gdbn.datasets.physics`'s), and the sparse evaluation of the gated
+interference along many straight segments (the H1 edge costs of eq. 7).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from gdbn.datasets import physics
 from gdbn.datasets.expert.polyline import _MERGE_TOL, _point_segment_distance
 from gdbn.datasets.scenario import Scenario
 
@@ -67,9 +68,9 @@ def _gated_segment_interference(
     jam = np.concatenate([j_idx[pair], j_idx])
     edge = np.concatenate([e_idx[pair], e_idx])
     h2 = ((pts - field.jammer_xy[jam]) ** 2).sum(-1)
-    d2 = h2 + field.altitude_m**2
-    pl = 1.0 / d2 if field.exponent == 2.0 else d2 ** (-field.exponent / 2.0)
-    inter = field.jammer_power_w[jam] * pl * (np.sqrt(h2) <= field.radius_m[jam])
+    inter = physics.interference_w_sq(
+        field.jammer_power_w[jam], h2 + field.altitude_m**2, field.exponent
+    ) * physics.gate(np.sqrt(h2), field.radius_m[jam])
     return np.bincount(edge, weights=inter, minlength=n_edges)
 
 
@@ -89,12 +90,12 @@ class _RadioField:
         self.exponent = float(ch.path_loss_exponent)
         self.bs_xy = np.asarray(scenario.base_station.position, dtype=np.float64)
         self.bs_power_w = float(scenario.base_station.power_w)
-        self.g_los = 10.0 ** (-ch.beta_los_db / 10.0)
-        self.g_nlos = 10.0 ** (-ch.beta_nlos_db / 10.0)
+        self.g_los, self.g_nlos = physics.link_gains(ch.beta_los_db, ch.beta_nlos_db)
         self.los = ch.los
-        self.noise_w = 1e-3 * 10.0 ** (ch.noise_power_dbm / 10.0)
+        self.noise_w = physics.dbm_to_watts(ch.noise_power_dbm)
         self.sinr_min_db = float(ch.sinr_min_db)
-        self.sinr_min = 10.0 ** (ch.sinr_min_db / 10.0)
+        self.sinr_min = physics.db_to_linear(ch.sinr_min_db)
+        self.jamming = ch.jamming
         self.gated = ch.jamming == "gated"
         jams = scenario.jammers if with_jammers else []
         self.jammer_xy = np.array([j.position for j in jams], dtype=np.float64).reshape(-1, 2)
@@ -112,19 +113,21 @@ class _RadioField:
         if self.los.model == "fixed":
             p_los = self.los.p_los
         else:
-            theta = np.degrees(np.arcsin(self.altitude_m / d))
-            p_los = 1.0 / (1.0 + self.los.a * np.exp(-self.los.b * (theta - self.los.a)))
-        gain = p_los * self.g_los + (1.0 - p_los) * self.g_nlos
-        pl = 1.0 / (d * d) if self.exponent == 2.0 else d ** (-self.exponent)
-        return self.bs_power_w * gain * pl
+            p_los = physics.elevation_los_probability(d, self.altitude_m, self.los.a, self.los.b)
+        gain = physics.los_gain(p_los, self.g_los, self.g_nlos)
+        # alpha = 2 through d*d, as this field always did (bitwise-stable expert paths)
+        pl = (
+            physics.path_loss_sq(d * d, 2.0)
+            if self.exponent == 2.0
+            else physics.path_loss(d, self.exponent)
+        )
+        return physics.received_power_w(self.bs_power_w, gain, pl)
 
     def _raw(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Raw I_j of eq. (3) and the horizontal distances, both of shape (..., J)."""
         h2 = ((xy[..., None, :] - self.jammer_xy) ** 2).sum(-1)
-        d2 = h2 + self.altitude_m**2
-        # alpha = 2 (the default) is a reciprocal; a general power costs ~5x more
-        pl = 1.0 / d2 if self.exponent == 2.0 else d2 ** (-self.exponent / 2.0)
-        return self.jammer_power_w * pl, np.sqrt(h2)
+        raw = physics.interference_w_sq(self.jammer_power_w, h2 + self.altitude_m**2, self.exponent)
+        return raw, np.sqrt(h2)
 
     def interference_w(self, xy: np.ndarray, gated: bool = True) -> np.ndarray:
         """Interference from each jammer, shape (..., J) for ``xy`` of shape (..., 2).
@@ -133,7 +136,7 @@ class _RadioField:
         either jamming model; ``gated=False`` the raw I_j of eq. (3).
         """
         raw, h = self._raw(xy)
-        return raw * (h <= self.radius_m) if gated else raw
+        return raw * physics.gate(h, self.radius_m) if gated else raw
 
     def evaluate(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Objective interference and (5d) violation at ``xy`` (..., 2).
@@ -141,20 +144,22 @@ class _RadioField:
         Returns
         -------
         interference_w : ndarray of shape (...)
-            sum_j I_j beta_j, the objective's summand (gated under both models).
+            The interference the SINR feels, the objective's summand:
+            ``sum_j I_j beta_j`` under the gated model, ``sum_j I_j`` (every
+            jammer, everywhere) under the physical one.
         violation : ndarray of shape (...)
-            Whether the SINR is below Gamma_min; under the physical model the
-            SINR feels every jammer, under the gated one only those in range.
+            Whether the SINR is below Gamma_min.
         """
         if not self.n_jammers:
             zero = np.zeros(xy.shape[:-1])
             return zero, self.violation(self.signal_w(xy), zero)
         raw, h = self._raw(xy)
-        gated = (raw * (h <= self.radius_m)).sum(-1)
-        felt = gated if self.gated else raw.sum(-1)
-        return gated, self.violation(self.signal_w(xy), felt)
+        felt = physics.felt_interference_w(raw, physics.gate(h, self.radius_m), self.jamming)
+        return felt, self.violation(self.signal_w(xy), felt)
 
     def violation(self, signal_w: np.ndarray, felt_w: np.ndarray) -> np.ndarray:
         """Whether (5d) fails, from signal and summed felt interference (same shape)."""
-        return 10.0 * np.log10(signal_w / (felt_w + self.noise_w)) < self.sinr_min_db
+        return physics.sinr_floor_violated(
+            physics.sinr_db(signal_w, felt_w, self.noise_w), self.sinr_min_db
+        )
 

@@ -1,12 +1,13 @@
 """The channel seen by a jammer hypothesis: predicted SINR and its hot-path likelihood terms.
 
 This module owns the deterministic part of the measurement model of
-:class:`~gdbn.inference.localisation.JammerModel`: the path gain of eq. (3),
-the SINR of eq. (4) with the gate of eq. (6) for one hypothetical jammer
+:class:`~gdbn.inference.localisation.JammerModel`: the SINR of eq. (4) with
+the gate of eq. (6) for one hypothetical jammer
 (:func:`_single_jammer_sinr_db`) or a batch of several
-(:func:`predicted_sinr_db`), and :func:`_log1p_felt`, the (particles x steps)
-``log(1 + I / floor)`` matrix of the resample-move sweeps, written as matrix
-products because it is the localiser's inner loop.
+(:func:`predicted_sinr_db`), and re-exports :func:`_log1p_felt`, the
+(particles x steps) ``log(1 + I / floor)`` matrix of the resample-move
+sweeps. The equations are :mod:`gdbn.datasets.physics`'s, on tensors
+batched over particles.
 
 References
 ----------
@@ -19,18 +20,11 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from gdbn.datasets import physics
 from gdbn.datasets.channel import Channel
 from gdbn.inference.localisation._common import DTYPE
 
 __all__ = ["predicted_sinr_db"]
-
-
-def _path_gain(d2: Tensor, altitude_m: float, exponent: float) -> Tensor:
-    """``(d_h^2 + H^2)^(-alpha/2)`` of eq. (3), with the common alpha = 2 as a reciprocal."""
-    s = d2 + altitude_m * altitude_m
-    if exponent == 2.0:
-        return torch.reciprocal(s)
-    return torch.pow(s, -0.5 * exponent)
 
 
 def _single_jammer_sinr_db(
@@ -66,10 +60,10 @@ def _single_jammer_sinr_db(
     dx = path_xy[..., 0] - jammer_xy[..., 0]
     dy = path_xy[..., 1] - jammer_xy[..., 1]
     d2 = dx * dx + dy * dy
-    inter = power_w * _path_gain(d2, altitude_m, exponent)
+    inter = physics.interference_w_sq(power_w, d2 + altitude_m * altitude_m, exponent)
     if gated:
-        inter = torch.where(d2 <= radius_m * radius_m, inter, 0.0)
-    return 10.0 * torch.log10(signal_w / (base_w + inter))
+        inter = torch.where(physics.gate_sq(d2, radius_m), inter, 0.0)
+    return physics.sinr_db(signal_w, inter, base_w)
 
 
 def predicted_sinr_db(
@@ -117,69 +111,15 @@ def predicted_sinr_db(
     uav = path_xy[:, None, :]  # (T, 1, 2) against jammers (..., 1, J, 2)
     diff = uav - jammer_xy[..., None, :, :]
     d2 = (diff * diff).sum(-1)  # (..., T, J)
-    inter = power_w[..., None, :] * _path_gain(d2, channel.altitude_m, channel.exponent)
+    h2 = channel.altitude_m * channel.altitude_m
+    inter = physics.interference_w_sq(power_w[..., None, :], d2 + h2, channel.exponent)
     if channel.gated:
-        inter = torch.where(d2 <= (radius_m * radius_m)[..., None, :], inter, 0.0)
+        inter = torch.where(physics.gate_sq(d2, radius_m[..., None, :]), inter, 0.0)
     floor = torch.as_tensor(channel.noise_w, dtype=DTYPE)
     if extra_interference_w is not None:
         floor = floor + torch.as_tensor(extra_interference_w, dtype=DTYPE)
-    return 10.0 * torch.log10(signal_w / (inter.sum(-1) + floor))
+    return physics.sinr_db(signal_w, inter.sum(-1), floor)
 
 
-def _log1p_felt(
-    jammer_xy: Tensor,
-    radius_m: Tensor,
-    power_w: Tensor,
-    path_xy: Tensor,
-    base_w: Tensor,
-    altitude_m: float,
-    exponent: float,
-    gated: bool,
-    dt: torch.dtype,
-) -> Tensor:
-    """``log(1 + beta I / floor)`` for every particle and step, shape (P, T), dtype ``dt``.
-
-    Parameters
-    ----------
-    jammer_xy : Tensor of shape (P, 2)
-    radius_m, power_w : Tensor of shape (P,)
-    path_xy : Tensor of shape (T, 2)
-    base_w : Tensor of shape (T,)
-        The interference-free floor.
-    altitude_m, exponent, gated
-        The channel's (see :func:`_single_jammer_sinr_db`).
-    dt : torch.dtype
-        Precision of the (P, T) buffers.
-
-    References
-    ----------
-    Eqs. (3), (4) and (6).
-    """
-    n_steps = path_xy.shape[0]
-    # Squared 3-D distances as one matrix product, in coordinates centred on
-    # the block (so float32 loses nothing to cancellation):
-    # d^2 + H^2 = [jx, jy, |j|^2 + H^2, 1] . [-2 px, -2 py, 1, |p|^2].
-    origin = path_xy.mean(0)
-    pc = path_xy - origin
-    jc = jammer_xy - origin
-    h2 = altitude_m * altitude_m
-    ones_p = torch.ones(jc.shape[0], 1, dtype=jc.dtype)
-    right = torch.cat(
-        [-2.0 * pc.T, torch.ones(1, n_steps, dtype=pc.dtype), (pc * pc).sum(-1)[None]]
-    )
-    j2 = (jc * jc).sum(-1, keepdim=True)
-    if exponent == 2.0:
-        # I / floor = p / ((d^2 + H^2) floor): fold p and the floor into the product.
-        left = torch.cat([jc, j2 + h2, ones_p], -1) / power_w[:, None]
-        felt = (left.to(dt) @ (right * base_w).to(dt)).reciprocal_()
-    else:
-        left = torch.cat([jc, j2 + h2, ones_p], -1)
-        felt = (left.to(dt) @ right.to(dt)).pow_(-0.5 * exponent)
-        felt.mul_(power_w.to(dt)[:, None]).div_(base_w.to(dt))
-    if gated:
-        # beta_j = [d^2 <= r^2] as arithmetic (boolean where/masked_fill are
-        # several times slower on CPU): outside = sign(max(d^2 - r^2, 0)).
-        gate_left = torch.cat([jc, j2 - (radius_m * radius_m)[:, None], ones_p], -1)
-        outside = (gate_left.to(dt) @ right.to(dt)).clamp_(min=0.0).sign_()
-        felt.addcmul_(felt, outside, value=-1.0)
-    return felt.log1p_()
+# The localiser's inner loop lives with the other channel equations.
+_log1p_felt = physics.log1p_interference_over_floor

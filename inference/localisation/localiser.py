@@ -26,6 +26,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from gdbn.datasets import physics
 from gdbn.datasets.channel import Channel
 from gdbn.datasets.env import PointChannel
 from gdbn.datasets.scenario import Scenario
@@ -335,7 +336,7 @@ class JammerLocaliser(_TrackerUpdates, _Regeneration):
             self.n_skipped_ += 1
             return [{"event": "skip", "step": int(step), "reason": "non-finite observation"}]
         signal = self._point.signal_w(x, y)
-        nominal_db = 10.0 * math.log10(signal / self._noise_w)
+        nominal_db = physics.linear_to_db(signal / self._noise_w)
         jammed = z < nominal_db - self.jam_threshold_db
         idx = self._store.append(x, y, z, signal, int(step), jammed)
         self.n_observed_ += 1

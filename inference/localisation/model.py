@@ -29,6 +29,7 @@ import torch
 from pyro.distributions import TorchDistribution
 from torch import Tensor
 
+from gdbn.datasets import physics
 from gdbn.datasets.channel import Channel
 from gdbn.datasets.scenario import Scenario
 from gdbn.inference.localisation._common import DTYPE, LOG_2PI, LocalisationError
@@ -297,7 +298,7 @@ class JammerModel:
         # the per-step part computed once.
         sigma = self.sinr_noise_db
         n_steps = path_xy.shape[0]
-        offset = (sinr_db - 10.0 * torch.log10(signal_w)) / sigma
+        offset = (sinr_db - physics.linear_to_db(signal_w)) / sigma
         log_base = torch.log(base_w)
         dt = compute_dtype or jammer_xy.dtype
         felt = _log1p_felt(

@@ -26,6 +26,7 @@ import torch
 from pyro.infer import Importance
 from torch import Tensor
 
+from gdbn.datasets import physics
 from gdbn.inference.localisation._common import DTYPE, LocalisationError
 from gdbn.inference.localisation.guide import _DetectionGuide
 from gdbn.inference.localisation.model import JammerModel
@@ -143,7 +144,7 @@ def detection_guide(
     path, z = _as_trace(path_xy, sinr_db)
     sigma = model.sinr_noise_db
     threshold = max(6.0, 6.0 * sigma) if jam_threshold_db is None else float(jam_threshold_db)
-    nominal = 10.0 * torch.log10(model.channel.signal_w(path) / model.noise_w)
+    nominal = physics.linear_to_db(model.channel.signal_w(path) / model.noise_w)
     jammed = z < nominal - threshold
     if not bool(jammed.any()):
         raise LocalisationError(

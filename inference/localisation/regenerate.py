@@ -30,6 +30,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from gdbn.datasets import physics
 from gdbn.inference.localisation._common import DTYPE, LOG_2PI, LocalisationError
 from gdbn.inference.localisation.particles import _Tracker, systematic_resample
 
@@ -337,7 +338,7 @@ class _Regeneration:
         tr = self._trackers[k]
         routed = np.sort(tr.hist_idx)
         _, sinr, signal, base = self._gather(k, routed)
-        clear_db = 10.0 * torch.log10(signal / base)
+        clear_db = physics.linear_to_db(signal / base)
         own = st.jammed[routed] & (sinr < clear_db - self.jam_threshold_db).numpy()
         if not own.any():
             return None

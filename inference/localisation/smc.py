@@ -28,6 +28,7 @@ import torch
 from pyro.infer.importance import vectorized_importance_weights
 from torch import Tensor
 
+from gdbn.datasets import physics
 from gdbn.inference.localisation._common import DTYPE, LOG_2PI, LocalisationError
 from gdbn.inference.localisation.guide import _DetectionGuide
 from gdbn.inference.localisation.model import JammerModel
@@ -67,9 +68,11 @@ class _TrackerUpdates:
         s = np.asarray(stars)
         d2 = ((xy[:, None, :] - s[None, :, :2]) ** 2).sum(-1)
         h2 = self.model.altitude_m**2
-        inter = s[None, :, 3] * (d2 + h2) ** (-0.5 * self.model.exponent)
+        inter = physics.interference_w_sq(
+            s[None, :, 3], d2 + h2, self.model.exponent, reciprocal_at_2=False
+        )
         if self.model.gated:
-            inter = np.where(d2 <= s[None, :, 2] ** 2, inter, 0.0)
+            inter = np.where(physics.gate_sq(d2, s[None, :, 2]), inter, 0.0)
         return inter.sum(1)
 
     def _gather(self, k: int | None, idx: np.ndarray) -> tuple[Tensor, Tensor, Tensor, Tensor]:
@@ -98,10 +101,12 @@ class _TrackerUpdates:
         # Fast path (most jammed steps inside a known disk): theta* alone explains it.
         sx, sy, sr, sp = tr.theta_star
         d2 = (x - sx) ** 2 + (y - sy) ** 2
-        inter = sp * (d2 + self.model.altitude_m**2) ** (-0.5 * self.model.exponent)
+        inter = physics.interference_w_sq(
+            sp, d2 + self.model.altitude_m**2, self.model.exponent, reciprocal_at_2=False
+        )
         if self.model.gated and d2 > (sr + tol) ** 2:
             inter = 0.0
-        if abs(z - 10.0 * math.log10(signal / (base + inter))) < self.jam_threshold_db:
+        if abs(z - physics.sinr_db(signal, inter, base)) < self.jam_threshold_db:
             return True
         mu = self.model.sinr_db(
             torch.from_numpy(point),
