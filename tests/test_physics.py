@@ -273,3 +273,29 @@ def test_the_guard_sees_the_physics_module_and_pasted_formulas():
         "decades = math.log10(n / ess)\n"
     )
     assert not equation_hits(allowed)
+
+
+@pytest.mark.parametrize("chunk", [200_000, 3_000])  # one chunk; several chunks
+def test_expert_edge_costs_feel_every_jammer_under_physical_jamming(chunk, monkeypatch):
+    from gdbn.datasets.expert import radio
+    from gdbn.datasets.expert.polyline import _segment_samples
+    from gdbn.datasets.expert.radio import _gated_segment_interference, _segment_interference
+
+    monkeypatch.setattr(radio, "_PHYSICAL_CHUNK_SAMPLES", chunk)
+    sc = random_scenario(seed=3, n_regions=5, n_jammers=3)
+    rng = np.random.default_rng(2)
+    p0, p1 = rng.uniform(0, 1000, (40, 2)), rng.uniform(0, 1000, (40, 2))
+    gated = _RadioField(sc)
+    # gated: the disk-sparse evaluation, bit for bit
+    np.testing.assert_array_equal(
+        _segment_interference(p0, p1, 1.0, gated), _gated_segment_interference(p0, p1, 1.0, gated)
+    )
+    phys = _RadioField(
+        sc.model_copy(update={"channel": sc.channel.model_copy(update={"jamming": "physical"})})
+    )
+    pts, seg = _segment_samples(p0, p1, 1.0)
+    every = phys.interference_w(pts, gated=False).sum(-1)
+    want = np.bincount(seg, weights=every, minlength=len(p0))
+    # 1e-12: the same samples summed in the same order, chunked by edges
+    np.testing.assert_allclose(_segment_interference(p0, p1, 1.0, phys), want, rtol=1e-12)
+    assert (want > _gated_segment_interference(p0, p1, 1.0, phys)).all()

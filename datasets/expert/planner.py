@@ -25,12 +25,11 @@ Modelling choices (documented here once):
   is not flown and biases nothing but the cost's scale.
 - The H1 edge cost is ``lambda_distance * d_nm + lambda_interference *
   sum_t sum_j I_j beta_j(t)`` over the ``step_m`` samples of the straight edge
-  (the same samples :func:`resample_polyline` produces), gated by the disks
-  (eq. 6) under both jamming models. Everywhere else -- the legs' costs, the
-  recorded objective -- the interference is the one the SINR feels, as in
-  the channel and the environment: under the physical model every jammer,
-  everywhere (docs/design.md, "Decisions on the paper's loose ends"); the
-  tour's edge costs stay gated there, a proxy (issue 13, item 2).
+  (the same samples :func:`resample_polyline` produces). As in the channel
+  and the environment, the objective's interference is the interference the
+  SINR feels: the disks' (eq. 6) under the gated model, every jammer's,
+  everywhere, under the physical one (docs/design.md, "Decisions on the
+  paper's loose ends").
 - The expert plans over the targets live at step 0 (``appear_step == 0``);
   targets that appear later are not part of its tour. Node ids in ``order``
   and ``tour`` stay the scenario's (0 = start, i = ``targets[i - 1]``).
@@ -59,7 +58,7 @@ from gdbn.datasets.expert.polyline import (
     _polyline_length,
     resample_polyline,
 )
-from gdbn.datasets.expert.radio import _gated_segment_interference, _RadioField
+from gdbn.datasets.expert.radio import _RadioField, _segment_interference
 from gdbn.datasets.expert.tangent import _tangent_graph_path, tangent_graph
 from gdbn.datasets.scenario import Scenario
 from gdbn.datasets.tour import distance_matrix, mission_graph, solve_tour, tour_cost, two_opt
@@ -151,8 +150,8 @@ class ExpertPlanner:
         ----------
         hypothesis : int
             0: horizontal distance. 1: ``lambda_distance * d_nm +
-            lambda_interference * sum_t sum_j I_j beta_j(t)`` over the
-            ``step_m`` samples of the straight edge.
+            lambda_interference * sum_t I(t)`` over the ``step_m`` samples of
+            the straight edge, ``I`` the felt interference.
 
         Returns
         -------
@@ -174,7 +173,7 @@ class ExpertPlanner:
             cost = self.lambda_distance * dist
             if self.field.n_jammers:
                 i, j = np.triu_indices(len(self.nodes_xy), k=1)
-                total = _gated_segment_interference(
+                total = _segment_interference(
                     self.nodes_xy[i], self.nodes_xy[j], self.step_m, self.field
                 )
                 extra = np.zeros_like(cost)

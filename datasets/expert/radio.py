@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from gdbn.datasets import physics
-from gdbn.datasets.expert.polyline import _MERGE_TOL, _point_segment_distance
+from gdbn.datasets.expert.polyline import _MERGE_TOL, _point_segment_distance, _segment_samples
 from gdbn.datasets.scenario import Scenario
 
 
@@ -73,6 +73,45 @@ def _gated_segment_interference(
     ) * physics.gate(np.sqrt(h2), field.radius_m[jam])
     return np.bincount(edge, weights=inter, minlength=n_edges)
 
+
+
+# Samples per chunk of the physical edge costs: ~10 MB of (samples, J) buffers.
+_PHYSICAL_CHUNK_SAMPLES = 200_000
+
+
+def _segment_interference(
+    p0: np.ndarray, p1: np.ndarray, step_m: float, field: _RadioField
+) -> np.ndarray:
+    """Objective interference at the samples of straight segments, under the field's model.
+
+    Gated jamming: :func:`_gated_segment_interference` (only samples near a
+    disk). Physical jamming: every sample feels every jammer, so the samples
+    of :func:`_segment_samples` are evaluated in chunks of edges (bounded
+    memory for a mission of many targets).
+
+    Parameters
+    ----------
+    p0, p1 : ndarray of shape (E, 2)
+    step_m : float
+    field : _RadioField
+
+    Returns
+    -------
+    ndarray of shape (E,)
+    """
+    if field.gated or not field.n_jammers:
+        return _gated_segment_interference(p0, p1, step_m, field)
+    out = np.zeros(len(p0))
+    length = np.hypot(*(p1 - p0).T)
+    start = 0
+    while start < len(p0):
+        n = np.cumsum(length[start:] / step_m + 2.0)
+        stop = start + max(int(np.searchsorted(n, _PHYSICAL_CHUNK_SAMPLES)), 1)
+        pts, seg = _segment_samples(p0[start:stop], p1[start:stop], step_m)
+        felt, _ = field.evaluate(pts)
+        out[start:stop] = np.bincount(seg, weights=felt, minlength=stop - start)
+        start = stop
+    return out
 
 
 class _RadioField:
