@@ -99,7 +99,15 @@ def _torch_namespace() -> _Namespace:
     return _TORCH
 
 
+# Types decided without asking torch: the simulator calls these functions a few
+# times per step, and an isinstance check against torch.Tensor costs ~0.3 us.
+_SCALAR_TYPES = frozenset({float, int, bool, np.float64, np.float32, np.int64, np.bool_})
+
+
 def _is_tensor(x) -> bool:
+    t = type(x)
+    if t in _SCALAR_TYPES or t is np.ndarray:
+        return False
     torch = sys.modules.get("torch")  # no tensor can exist before torch is imported
     return torch is not None and isinstance(x, torch.Tensor)
 
@@ -108,10 +116,13 @@ def _xp(*xs) -> _Namespace:
     """Pick the namespace of the inputs: torch for a tensor, numpy for an array, else math."""
     ns = _MATH
     for x in xs:
-        if _is_tensor(x):
-            return _torch_namespace()
-        if isinstance(x, np.ndarray):
+        t = type(x)
+        if t in _SCALAR_TYPES:
+            continue
+        if t is np.ndarray or isinstance(x, np.ndarray):
             ns = _NUMPY
+        elif _is_tensor(x):
+            return _torch_namespace()
     return ns
 
 
@@ -150,7 +161,8 @@ def path_loss(distance_m, exponent: float):
     exponent : float
         Path-loss exponent alpha.
     """
-    if _is_tensor(distance_m):
+    t = type(distance_m)
+    if t is not np.ndarray and t not in _SCALAR_TYPES and _is_tensor(distance_m):
         import torch
 
         return torch.pow(distance_m, -float(exponent))
@@ -272,16 +284,15 @@ def felt_interference_w(interference, jammed, jamming: str):
     -------
     ndarray or Tensor of shape (...); a float for a 1-D numpy input.
     """
+    one_point = type(interference) is np.ndarray and interference.ndim == 1
     if jamming == "physical":
         felt = interference.sum(-1)
     elif jamming == "gated":
-        if isinstance(interference, np.ndarray) and interference.ndim == 1:
-            felt = interference @ jammed  # the simulator's per-step dot product
-        else:
-            felt = (interference * jammed).sum(-1)
+        # one point (the simulator's step): a dot product, as it always was
+        felt = interference @ jammed if one_point else (interference * jammed).sum(-1)
     else:
         raise ValueError(f"jamming: expected one of {JAMMING_MODELS}, got {jamming!r}")
-    return float(felt) if isinstance(interference, np.ndarray) and interference.ndim == 1 else felt
+    return float(felt) if one_point else felt
 
 
 def sinr_db(signal_w, interference_w, noise_w):
@@ -290,9 +301,10 @@ def sinr_db(signal_w, interference_w, noise_w):
     ``interference_w`` is the felt interference (:func:`felt_interference_w`);
     ``noise_w`` may include interference already known (a floor).
     """
-    return 10.0 * _xp(signal_w, interference_w, noise_w).log10(
-        signal_w / (interference_w + noise_w)
-    )
+    ratio = signal_w / (interference_w + noise_w)
+    if type(ratio) is float:  # the simulator's step: skip the dispatch
+        return 10.0 * math.log10(ratio)
+    return 10.0 * _xp(ratio).log10(ratio)
 
 
 def sinr_floor_violated(sinr_db_value, sinr_min_db: float):
