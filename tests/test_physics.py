@@ -299,3 +299,14 @@ def test_expert_edge_costs_feel_every_jammer_under_physical_jamming(chunk, monke
     # 1e-12: the same samples summed in the same order, chunked by edges
     np.testing.assert_allclose(_segment_interference(p0, p1, 1.0, phys), want, rtol=1e-12)
     assert (want > _gated_segment_interference(p0, p1, 1.0, phys)).all()
+
+
+def test_the_simulator_side_does_not_import_torch():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, gdbn.datasets.physics, gdbn.datasets.point_channel\n"
+        "assert 'torch' not in sys.modules, 'physics imported torch'\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=REPO)
