@@ -26,9 +26,10 @@ Modelling choices (documented here once):
 - The H1 edge cost is ``lambda_distance * d_nm + lambda_interference *
   sum_t sum_j I_j beta_j(t)`` over the ``step_m`` samples of the straight edge
   (the same samples :func:`resample_polyline` produces). As in the channel
-  and the environment, the objective's interference is gated by the disks
-  (eq. 6) under both jamming models; the physical model changes only the
-  SINR of (5d), which then feels every jammer.
+  and the environment, the objective's interference is the interference the
+  SINR feels: the disks' (eq. 6) under the gated model, every jammer's,
+  everywhere, under the physical one (docs/design.md, "Decisions on the
+  paper's loose ends").
 - The expert plans over the targets live at step 0 (``appear_step == 0``);
   targets that appear later are not part of its tour. Node ids in ``order``
   and ``tour`` stay the scenario's (0 = start, i = ``targets[i - 1]``).
@@ -48,6 +49,7 @@ import math
 
 import numpy as np
 
+from gdbn.datasets import physics
 from gdbn.datasets.expert.demonstration import Demonstration, _Leg
 from gdbn.datasets.expert.grid import GridPlanner
 from gdbn.datasets.expert.polyline import (
@@ -56,7 +58,7 @@ from gdbn.datasets.expert.polyline import (
     _polyline_length,
     resample_polyline,
 )
-from gdbn.datasets.expert.radio import _gated_segment_interference, _RadioField
+from gdbn.datasets.expert.radio import _RadioField, _segment_interference
 from gdbn.datasets.expert.tangent import _tangent_graph_path, tangent_graph
 from gdbn.datasets.scenario import Scenario
 from gdbn.datasets.tour import distance_matrix, mission_graph, solve_tour, tour_cost, two_opt
@@ -148,8 +150,8 @@ class ExpertPlanner:
         ----------
         hypothesis : int
             0: horizontal distance. 1: ``lambda_distance * d_nm +
-            lambda_interference * sum_t sum_j I_j beta_j(t)`` over the
-            ``step_m`` samples of the straight edge.
+            lambda_interference * sum_t I(t)`` over the ``step_m`` samples of
+            the straight edge, ``I`` the felt interference.
 
         Returns
         -------
@@ -171,7 +173,7 @@ class ExpertPlanner:
             cost = self.lambda_distance * dist
             if self.field.n_jammers:
                 i, j = np.triu_indices(len(self.nodes_xy), k=1)
-                total = _gated_segment_interference(
+                total = _segment_interference(
                     self.nodes_xy[i], self.nodes_xy[j], self.step_m, self.field
                 )
                 extra = np.zeros_like(cost)
@@ -254,7 +256,7 @@ class ExpertPlanner:
             norm = np.hypot(away[:, 0], away[:, 1])
             away = np.where(norm[:, None] > 0, away / np.where(norm > 0, norm, 1.0)[:, None], 0.0)
             far = f.jammer_xy + f.radius_m[:, None] * away
-            worst = f.jammer_power_w * f.altitude_m ** (-f.exponent)
+            worst = physics.interference_w(f.jammer_power_w, f.altitude_m, f.exponent)
             self._forbidden = f.violation(f.signal_w(far), worst)
         return self._forbidden
 
