@@ -288,3 +288,85 @@ def test_train_policy_refuses_unknown_settings(tmp_path):
         train_policy("ppo", tmp_path, timesteps=10, hyperparameters={"n_step": 8})
     with pytest.raises(ValueError, match="timesteps"):
         train_policy("dqn", tmp_path, timesteps=0)
+
+
+# ------------------------------------------------------- worlds and mission counts
+
+
+def test_prior_missions_of_a_world_and_count_ranges():
+    from pathlib import Path
+
+    from gdbn.datasets.generator import scenario_from_world
+    from gdbn.datasets.world import load_world
+
+    world = load_world(Path(__file__).resolve().parents[1] / "worlds" / "physical.toml")
+    rng = np.random.default_rng(0)
+    drawn = [prior_missions((3, 5), (1, 2), world)(rng) for _ in range(40)]
+    # 40 draws of uniform counts on 3 and 2 values: each value seen (miss chance < 1e-6)
+    assert {len(s.targets) for s in drawn} == {3, 4, 5}
+    # the generator drops a jammer it cannot place feasibly (physical world's 150 m radii)
+    assert {1, 2} <= {len(s.jammers) for s in drawn} <= {0, 1, 2}
+    assert all(s.channel == world.channel for s in drawn)
+    one = drawn[0]
+    assert one == scenario_from_world(world, len(one.targets), len(one.jammers), one.seed)
+    # a fixed count draws nothing extra: the paper's missions are random_scenario's
+    a, b = np.random.default_rng(4), np.random.default_rng(4)
+    s = prior_missions(4, 2)(a)
+    assert s == random_scenario(4, 2, int(b.integers(10**9, 2**62)))
+    with pytest.raises(ValueError, match="n_regions"):
+        prior_missions((5, 3), 1)
+
+
+def test_rl_train_world_is_recorded_and_fly_applies_the_mismatch_rule(tmp_path):
+    from pathlib import Path
+
+    physical = Path(__file__).resolve().parents[1] / "worlds" / "physical.toml"
+    out = tmp_path / "dqn"
+    r = invoke("rl", "train", "--algo", "dqn", "--timesteps", 200, "--world", physical,
+               "--regions", "3-4", "--jammers", 1, "--max-regions", 5, "--out", out,
+               "--no-progress")
+    assert r.exit_code == 0, r.output
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["training"]["regions"] == [3, 4]
+    assert manifest["training"]["world"]["channel"]["jamming"] == "physical"
+    assert manifest["env"]["max_regions"] == 5
+    paper = tmp_path / "paper.json"
+    own = tmp_path / "own.json"
+    assert invoke("scenario", "random", "--regions", 4, "--jammers", 1, "--seed", 3,
+                  "--out", paper).exit_code == 0
+    assert invoke("scenario", "random", "--regions", 4, "--jammers", 1, "--seed", 3,
+                  "--world", physical, "--out", own).exit_code == 0
+    args = ["fly", "--policy", "dqn", "--model", out, "--out", tmp_path / "r.json"]
+    r = invoke(*args, "--scenario", paper)
+    assert r.exit_code == 2 and "channel.jamming" in r.output, r.output
+    assert not (tmp_path / "r.json").exists()
+    r = invoke(*args, "--scenario", paper, "--allow-world-mismatch")
+    assert r.exit_code == 0, r.output
+    record = json.loads((tmp_path / "r.json").read_text())
+    assert any("channel.jamming" in w for w in record["extra"]["warnings"])
+    r = invoke(*args, "--scenario", own)
+    assert r.exit_code == 0, r.output
+    assert "warnings" not in json.loads((tmp_path / "r.json").read_text())["extra"]
+
+
+@pytest.mark.parametrize("args, field", [
+    (("--regions", "5-3"), "--regions"), (("--regions", 12), "--regions"),
+    (("--jammers", "x"), "--jammers"), (("--max-regions", 0), "--max-regions"),
+    (("--world", "/nonexistent.toml"), "--world"),
+])
+def test_rl_train_refuses_bad_mission_options(tmp_path, args, field):
+    r = invoke("rl", "train", "--out", tmp_path / "run", *args, "--no-progress")
+    assert r.exit_code == 2 and field in r.output, r.output
+    assert not (tmp_path / "run").exists()
+
+
+def test_reward_scale_multiplies_the_reward_and_not_the_objective():
+    s = random_scenario(4, 1, 11)
+    envs = [MissionEnv(s, reward_scale=k) for k in (1.0, 0.05)]
+    for env in envs:
+        env.reset()
+    for _ in range(5):
+        (_, r1, *_, i1), (_, r2, *_, i2) = (env.step(2) for env in envs)
+        assert r2 == pytest.approx(0.05 * r1, rel=1e-12) and i1["objective"] == i2["objective"]
+    with pytest.raises(ValueError, match="reward_scale"):
+        MissionEnv(s, reward_scale=0.0)

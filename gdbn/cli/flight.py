@@ -37,7 +37,7 @@ def fly(
 ) -> None:
     """Fly one mission with a policy and write its run record (schema 1).
 
-    With ``--policy bai`` a scenario whose channel or jammer model differs
+    With ``--policy bai``, ``ppo`` or ``dqn`` a scenario whose channel or jammer model differs
     from the world the model was trained in is refused (exit 2, every
     differing field named with its trained and scenario values);
     ``--allow-world-mismatch`` flies it anyway and the run record carries the
@@ -84,7 +84,7 @@ def fly(
         training = "in_situ" if policy == "qlearning_insitu" else "prior"
         record = fly_qlearning(sc, random_state=seed, training=training)
     elif policy in ("ppo", "dqn"):
-        record = _fly_rl(sc, model, policy)
+        record = _fly_rl(sc, model, policy, allow_world_mismatch)
     else:
         from gdbn.inference.baselines import fly_expert, fly_unaware
 
@@ -103,15 +103,20 @@ def fly(
 
 
 
-def _fly_rl(sc, model: Path, policy: str):
-    """Fly a trained PPO/DQN bundle; a bad --model exits 2 naming the field."""
+def _fly_rl(sc, model: Path, policy: str, allow_world_mismatch: bool = False):
+    """Fly a trained PPO/DQN bundle; a bad --model or a world mismatch exits 2 naming the field."""
     try:
         from gdbn.inference.rl.bundle import RlBundleError
-        from gdbn.inference.rl.flight import fly_rl
+        from gdbn.inference.rl.flight import RlPolicy
     except ImportError as exc:
         fail(f"--policy: {exc}")
     try:
-        return fly_rl(sc, model, policy)
+        loaded = RlPolicy.load(model, policy)
+        warnings = check_model_world(loaded, [sc], allow_world_mismatch)
+        record = loaded.fly(sc)
+        if warnings:
+            record.extra["warnings"] = warnings
+        return record
     except RlBundleError as exc:
         fail(f"--model: {exc}")
     except ValueError as exc:  # more targets than the policy's observation holds

@@ -10,6 +10,7 @@ from typing import Annotated
 import typer
 
 from gdbn.cli._common import PROGRESS_OPTION, app, check_seed, fail
+from gdbn.cli._world import WORLD_OPTION, load_world_option
 
 rl_app = typer.Typer(
     help="Deep-RL baselines (PPO, DQN; the [rl] extra).", no_args_is_help=True,
@@ -29,14 +30,52 @@ def _check_out(out: Path) -> None:
         fail(f"--out: {str(out)!r} is a non-empty directory that is not an RL training run")
 
 
+def _count_option(option: str, text: str | None, default: int, lo: int, hi: int):
+    """Parse ``N`` or ``LO-HI`` (a range drawn per mission); exit 2 naming the option."""
+    if text is None:
+        return default
+    parts = text.split("-")
+    try:
+        values = [int(p) for p in parts]
+    except ValueError:
+        values = []
+    if len(values) not in (1, 2) or not all(lo <= v <= hi for v in values) or (
+        len(values) == 2 and values[0] > values[1]
+    ):
+        fail(f"{option}: expected an integer in [{lo}, {hi}] or a range LO-HI with LO <= HI, "
+             f"got {text!r}")
+    return values[0] if len(values) == 1 else (values[0], values[1])
+
+
+def _mission_counts(world, regions: str | None, jammers: str | None, max_regions: int):
+    """Return N and J of the training missions (ints or ranges); exit 2 naming the option."""
+    from gdbn.datasets.world import PAPER_WORLD
+
+    base = world or PAPER_WORLD
+    regions_n = _count_option("--regions", regions, base.targets.count, 1, 200)
+    jammers_n = _count_option("--jammers", jammers, base.jammers.count, 0, 50)
+    if not 1 <= max_regions <= 200:
+        fail(f"--max-regions: expected an integer in [1, 200], got {max_regions}")
+    if max(regions_n if isinstance(regions_n, tuple) else (regions_n,)) > max_regions:
+        fail(f"--regions: expected at most --max-regions={max_regions} (the observation's "
+             f"target slots), got {regions or regions_n}")
+    return regions_n, jammers_n
+
+
 @rl_app.command("train")
 def train(
     out: Annotated[Path, typer.Option(help="Run directory: bundle and checkpoints.")],
     algo: Annotated[str, typer.Option(help="ppo or dqn.")] = "ppo",
     timesteps: Annotated[int, typer.Option(help="Budget in heading decisions (>= 1).")] = 500_000,
     seed: Annotated[int, typer.Option(help="Seed of networks, exploration, missions.")] = 0,
-    regions: Annotated[int, typer.Option(help="Targets N per training mission.")] = 10,
-    jammers: Annotated[int, typer.Option(help="Jammers J per training mission.")] = 3,
+    regions: Annotated[str | None, typer.Option(
+        help="Targets N per mission or a range LO-HI (default: the world's).")] = None,
+    jammers: Annotated[str | None, typer.Option(
+        help="Jammers J per mission or a range LO-HI (default: the world's).")] = None,
+    max_regions: Annotated[
+        int, typer.Option(help="Target slots of the observation (the most N it can fly).")
+    ] = 10,
+    world: Annotated[Path | None, WORLD_OPTION] = None,
     checkpoint_every: Annotated[
         int, typer.Option(help="Write a checkpoint every this many timesteps.")
     ] = 10_000,
@@ -44,15 +83,14 @@ def train(
 ) -> None:
     """Train a PPO or DQN policy (or resume the run in --out) and write its bundle.
 
-    Every episode is a fresh mission from random_scenario (new targets and
-    jammers). Rerun with the same --out to continue from the last checkpoint
-    (optimizer state and DQN replay buffer included); a larger --timesteps
-    extends a finished run. Weights are safetensors beside manifest.json.
-    A timestep is one heading decision; PPO trains whole rollouts of 1024
-    decisions, so its budget rounds up to one.
+    Every episode is a fresh mission drawn from the world's prior (--world;
+    default the paper's world): new targets and jammers. The manifest records
+    the world, and `gdbn fly --policy ppo|dqn` refuses a scenario of another
+    world unless --allow-world-mismatch. Rerun with the same --out to resume
+    from the last checkpoint (optimizer and DQN replay buffer included); a
+    larger --timesteps extends a finished run. Weights are safetensors beside
+    manifest.json. A timestep is one heading decision (PPO: whole rollouts).
     """
-    # TODO(issue 15): `--world FILE` (missions from a world file's prior) once the world
-    # loader of datasets/world.py lands; today missions come from random_scenario.
     if algo not in ALGOS:
         fail(f"--algo: expected one of {', '.join(ALGOS)}, got {algo!r}")
     if timesteps < 1:
@@ -60,10 +98,8 @@ def train(
     if checkpoint_every < 1:
         fail(f"--checkpoint-every: expected an integer >= 1, got {checkpoint_every}")
     check_seed(seed, 2**31 - 1)  # SB3 seeds torch, numpy and the env with it
-    if not 1 <= regions <= 200:
-        fail(f"--regions: expected an integer in [1, 200], got {regions}")
-    if not 0 <= jammers <= 50:
-        fail(f"--jammers: expected an integer in [0, 50], got {jammers}")
+    loaded = load_world_option(world)
+    regions_n, jammers_n = _mission_counts(loaded, regions, jammers, max_regions)
     _check_out(out)
     try:
         from gdbn.inference.rl.bundle import RlBundleError
@@ -83,8 +119,10 @@ def train(
 
     try:
         result = train_policy(
-            algo, out, timesteps=timesteps, seed=seed, regions=regions, jammers=jammers,
-            checkpoint_every=checkpoint_every, progress=report if bar is not None else None,
+            algo, out, timesteps=timesteps, seed=seed, regions=regions_n, jammers=jammers_n,
+            world=loaded, checkpoint_every=checkpoint_every,
+            progress=report if bar is not None else None,
+            env_settings={"max_regions": max_regions},
         )
     except RlBundleError as exc:
         fail(f"--out: {exc}")

@@ -27,7 +27,10 @@ from safetensors.torch import load_file, save_file
 
 from gdbn.inference.rl.env import ENV_DEFAULTS, MissionEnv, prior_missions
 
-__all__ = ["ALGOS", "BUNDLE_FORMAT", "RlBundleError", "build_model", "load_bundle", "save_bundle"]
+__all__ = [
+    "ALGOS", "BUNDLE_FORMAT", "RlBundleError", "build_model", "load_bundle", "save_bundle",
+    "training_world",
+]
 
 BUNDLE_FORMAT = "gdbn-rl-policy"
 BUNDLE_VERSION = 1
@@ -58,8 +61,8 @@ def build_model(manifest: dict[str, Any], seed: int | None = None):
     Parameters
     ----------
     manifest : dict
-        Needs ``algo``, ``env``, ``training`` (``regions``, ``jammers``),
-        ``net_arch`` and ``hyperparameters``.
+        Needs ``algo``, ``env``, ``training`` (``regions``, ``jammers``, an
+        optional ``world``), ``net_arch`` and ``hyperparameters``.
     seed : int, optional
         Seed of the model (network init, exploration, the env's missions).
 
@@ -69,8 +72,9 @@ def build_model(manifest: dict[str, Any], seed: int | None = None):
     """
     sb3 = _sb3()
     hyper = dict(manifest["hyperparameters"])
+    training = manifest["training"]
     env = MissionEnv(
-        prior_missions(int(manifest["training"]["regions"]), int(manifest["training"]["jammers"])),
+        prior_missions(training["regions"], training["jammers"], training_world(manifest)),
         gamma=float(hyper["gamma"]),
         **manifest["env"],
     )
@@ -79,6 +83,25 @@ def build_model(manifest: dict[str, Any], seed: int | None = None):
         "MlpPolicy", env, policy_kwargs={"net_arch": manifest["net_arch"]}, seed=seed,
         device="cpu", verbose=0, **hyper,
     )
+
+
+def training_world(manifest: dict[str, Any]):
+    """Return the world a bundle was trained in (None: the paper's world).
+
+    Raises
+    ------
+    RlBundleError
+        If ``training.world`` is not a world of schema 1.
+    """
+    recorded = manifest["training"].get("world")
+    if recorded is None:
+        return None
+    from gdbn.datasets.world import WorldError, parse_world
+
+    try:
+        return parse_world(recorded, source="manifest.json training.world")
+    except WorldError as exc:
+        raise RlBundleError(f"training.world: {exc}") from None
 
 
 def _optimizer_tensors(optimizer: torch.optim.Optimizer) -> tuple[dict, dict]:

@@ -22,7 +22,7 @@ import gymnasium as gym
 import numpy as np
 
 from gdbn.datasets.env import UavJammingEnv
-from gdbn.datasets.generator import random_scenario
+from gdbn.datasets.generator import scenario_from_world
 from gdbn.datasets.scenario import Scenario
 
 __all__ = ["ENV_DEFAULTS", "MissionEnv", "prior_missions"]
@@ -34,6 +34,7 @@ ENV_DEFAULTS: dict[str, Any] = {
     "action_repeat": 10,
     "shaping": "tour",
     "max_decisions_factor": 3.0,
+    "reward_scale": 1.0,
 }
 # Training missions take their seeds from [_SEED_LOW, 2**62): disjoint from
 # every evaluation and benchmark seed (all below 10**6).
@@ -44,13 +45,28 @@ _SINR_SCALE_DB = 20.0
 _HEAD, _SLOT = 10, 5
 
 
-def prior_missions(n_regions: int, n_jammers: int) -> Callable[[np.random.Generator], Scenario]:
-    """Return a mission sampler of the paper's prior: ``random_scenario`` with a fresh seed.
+def _count_range(name: str, value: int | tuple[int, int] | list[int]) -> tuple[int, int]:
+    """Return ``(lo, hi)`` of a mission count given as an integer or an inclusive range."""
+    lo, hi = (value, value) if isinstance(value, (int, np.integer)) else tuple(value)
+    if isinstance(lo, bool) or isinstance(hi, bool) or not lo <= hi:
+        raise ValueError(f"{name}: expected an integer or a range [lo, hi] with lo <= hi, "
+                         f"got {value!r}")
+    return int(lo), int(hi)
+
+
+def prior_missions(
+    n_regions: int | tuple[int, int], n_jammers: int | tuple[int, int], world=None
+) -> Callable[[np.random.Generator], Scenario]:
+    """Return a mission sampler of a world's prior with a fresh seed per mission.
 
     Parameters
     ----------
-    n_regions, n_jammers : int
-        N and J of every drawn mission (``random_scenario`` checks them).
+    n_regions, n_jammers : int or (int, int)
+        N and J of every drawn mission, or an inclusive range drawn uniformly
+        per mission (``scenario_from_world`` checks them).
+    world : gdbn.datasets.world.World, optional
+        The world whose prior missions come from (None: the paper's world,
+        ``random_scenario``; docs/design.md, "Worlds").
 
     Returns
     -------
@@ -59,10 +75,22 @@ def prior_missions(n_regions: int, n_jammers: int) -> Callable[[np.random.Genera
         ``[10**9, 2**62)`` from ``rng`` (disjoint from the evaluation seeds),
         so targets and jammers are both redrawn.
     """
-    random_scenario(n_regions, n_jammers, _SEED_LOW)  # fail now, naming the bad parameter
+    regions = _count_range("n_regions", n_regions)
+    jammers = _count_range("n_jammers", n_jammers)
+    if world is None:
+        from gdbn.datasets.world import PAPER_WORLD
+
+        world = PAPER_WORLD
+    for n, j in ((regions[0], jammers[0]), (regions[1], jammers[1])):
+        scenario_from_world(world, n, j, _SEED_LOW)  # fail now, naming the bad parameter
+
+    def count(rng: np.random.Generator, lo: int, hi: int) -> int:
+        # a fixed count draws nothing, so the paper's missions come as before ranges existed
+        return lo if lo == hi else int(rng.integers(lo, hi + 1))
 
     def sample(rng: np.random.Generator) -> Scenario:
-        return random_scenario(n_regions, n_jammers, int(rng.integers(_SEED_LOW, 2**62)))
+        n, j = count(rng, *regions), count(rng, *jammers)
+        return scenario_from_world(world, n, j, int(rng.integers(_SEED_LOW, 2**62)))
 
     return sample
 
@@ -101,6 +129,10 @@ class MissionEnv(gym.Env):
         ``L0`` the nearest-neighbour tour length from the start.
     gamma : float
         Discount of the learner, used by the shaping term.
+    reward_scale : float
+        Multiplies the reward (after the shaping), so a learner's value
+        targets are of order one (see Notes); objective (5) in
+        ``info["objective"]`` is not scaled.
 
     Notes
     -----
@@ -144,7 +176,11 @@ class MissionEnv(gym.Env):
        discounted return over hundreds of decisions cannot see.
 
     ``info["objective"]`` carries term 1 alone, so training curves report
-    objective (5) itself.
+    objective (5) itself. The reward is finally multiplied by
+    ``reward_scale``: a mission's return is of order minus its decision
+    count (hundreds), and PPO's value loss at that scale dominates the
+    gradient that SB3 clips as one (``max_grad_norm``), so the policy barely
+    moves; a scale of 0.01-0.1 keeps returns of order one.
 
     References
     ----------
@@ -163,6 +199,7 @@ class MissionEnv(gym.Env):
         shaping: str = "tour",
         max_decisions_factor: float = 3.0,
         gamma: float = 0.99,
+        reward_scale: float = 1.0,
     ):
         if not (isinstance(missions, Scenario) or callable(missions)):
             raise TypeError(
@@ -184,6 +221,8 @@ class MissionEnv(gym.Env):
             )
         if not (isinstance(gamma, (int, float)) and 0.0 < gamma <= 1.0):
             raise ValueError(f"gamma: expected a number in (0, 1], got {gamma!r}")
+        if not (isinstance(reward_scale, (int, float)) and 0.0 < reward_scale < math.inf):
+            raise ValueError(f"reward_scale: expected a number > 0, got {reward_scale!r}")
         self.missions = missions
         self.max_regions = int(max_regions)
         self.n_headings = int(n_headings)
@@ -191,6 +230,7 @@ class MissionEnv(gym.Env):
         self.shaping = shaping
         self.max_decisions_factor = float(max_decisions_factor)
         self.gamma = float(gamma)
+        self.reward_scale = float(reward_scale)
         angles = 2.0 * np.pi * np.arange(self.n_headings) / self.n_headings
         headings = np.stack([np.cos(angles), np.sin(angles)], axis=-1)
         headings[np.abs(headings) < 1e-12] = 0.0  # the DiscreteHeadingWrapper's vectors
@@ -210,6 +250,7 @@ class MissionEnv(gym.Env):
             "action_repeat": self.action_repeat,
             "shaping": self.shaping,
             "max_decisions_factor": self.max_decisions_factor,
+            "reward_scale": self.reward_scale,
         }
 
     def _check_size(self, scenario: Scenario) -> None:
@@ -301,6 +342,7 @@ class MissionEnv(gym.Env):
         reward = -(objective + charge) / self._scale
         if self.shaping == "tour":
             reward += (self.gamma * phi - self._phi) / self._scale
+        reward *= self.reward_scale
         self._phi = phi
         sinr = float(self._obs["sinr_db"][0])
         obs = self._vector(sinr - self._prev_sinr)

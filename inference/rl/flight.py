@@ -44,6 +44,17 @@ class RlPolicy:
         model, manifest = load_bundle(directory, algo)
         return cls(model, manifest)
 
+    @property
+    def training_(self) -> dict[str, Any]:
+        """The training record in a world model's shape, for the world-mismatch rule.
+
+        ``{"dataset_config": {"world": ...}}`` with the world the policy was
+        trained in (None: the paper's world), what
+        :func:`gdbn.cli._world.check_model_world` reads of a
+        :class:`~gdbn.models.world.WorldModel` (docs/design.md, "Worlds").
+        """
+        return {"dataset_config": {"world": self.manifest["training"].get("world")}}
+
     def act(self, observations: np.ndarray) -> np.ndarray:
         """Greedy actions, shape (n,), for observations of shape (n, obs_dim)."""
         actions, _ = self.model.predict(np.asarray(observations, dtype=np.float32),

@@ -46,6 +46,7 @@ DEFAULT_HYPERPARAMS: dict[str, dict[str, Any]] = {
     "ppo": {
         "learning_rate": 3e-4, "n_steps": 1024, "batch_size": 64, "n_epochs": 10,
         "gamma": 0.999, "gae_lambda": 0.95, "clip_range": 0.2, "ent_coef": 0.01,
+        "vf_coef": 0.5, "max_grad_norm": 0.5,
     },
     "dqn": {
         "learning_rate": 1e-4, "buffer_size": 100_000, "learning_starts": 1000,
@@ -130,7 +131,7 @@ def _versions() -> dict[str, str]:
 
 
 def _wanted_run(algo, timesteps, seed, regions, jammers, checkpoint_every, hyperparameters,
-                env_settings) -> dict[str, Any]:
+                env_settings, world=None) -> dict[str, Any]:
     """Check :func:`train_policy`'s arguments; return the run's manifest entries."""
     if algo not in ALGOS:
         raise ValueError(f"algo: expected one of {ALGOS}, got {algo!r}")
@@ -142,13 +143,28 @@ def _wanted_run(algo, timesteps, seed, regions, jammers, checkpoint_every, hyper
     unknown |= set(env_settings or {}) - set(ENV_DEFAULTS)
     if unknown:
         raise ValueError(f"hyperparameters: unknown setting(s) {sorted(unknown)}")
+    env = {**ENV_DEFAULTS, **(env_settings or {})}
+    most = max(np.atleast_1d(regions))
+    if most > env["max_regions"]:
+        raise ValueError(f"regions: expected at most max_regions={env['max_regions']} "
+                         f"(the observation's target slots), got {regions!r}")
     return {
         "algo": algo, "seed": int(seed),
-        "training": {"regions": int(regions), "jammers": int(jammers)},
-        "env": {**ENV_DEFAULTS, **(env_settings or {})},
+        # "world" only when given: a bundle without one was trained in the paper's world
+        "training": {"regions": _count(regions), "jammers": _count(jammers),
+                     **({} if world is None else {"world": world.to_dict()})},
+        "env": env,
         "net_arch": DEFAULT_NET_ARCH[algo],
         "hyperparameters": {**DEFAULT_HYPERPARAMS[algo], **(hyperparameters or {})},
     }
+
+
+def _count(value) -> int | list[int]:
+    """Return a mission count for the manifest: an integer, or an inclusive range ``[lo, hi]``."""
+    if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
+        return int(value)
+    lo, hi = value  # prior_missions checks the values when the model is built
+    return [int(lo), int(hi)]
 
 
 def _start(out: Path, wanted: dict[str, Any]) -> tuple[Any, int, float, dict[str, list]]:
@@ -178,8 +194,9 @@ def train_policy(
     *,
     timesteps: int,
     seed: int = 0,
-    regions: int = 10,
-    jammers: int = 3,
+    regions: int | tuple[int, int] = 10,
+    jammers: int | tuple[int, int] = 3,
+    world=None,
     checkpoint_every: int = 10_000,
     progress: Callable[[int, int], None] | None = None,
     hyperparameters: dict[str, Any] | None = None,
@@ -196,8 +213,12 @@ def train_policy(
         Total budget in decisions (a rerun with a larger budget continues).
     seed : int
         Seed of the networks, the exploration and the mission stream.
-    regions, jammers : int
-        N and J of the training missions (``random_scenario``).
+    regions, jammers : int or (int, int)
+        N and J of the missions, or inclusive ranges drawn per mission
+        (``regions`` at most ``env_settings["max_regions"]``).
+    world : gdbn.datasets.world.World, optional
+        The world of the missions' prior (None: the paper's); recorded as
+        ``training.world`` for ``gdbn fly``'s world-mismatch rule.
     checkpoint_every : int
         Write a checkpoint every this many timesteps.
     progress : callable, optional
@@ -214,7 +235,7 @@ def train_policy(
     """
     out = Path(out)
     wanted = _wanted_run(algo, timesteps, seed, regions, jammers, checkpoint_every,
-                         hyperparameters, env_settings)
+                         hyperparameters, env_settings, world)
     model, done, wall0, curve = _start(out, wanted)
     t0 = time.perf_counter()
 
