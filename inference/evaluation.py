@@ -30,7 +30,11 @@ simulated copies of it with jammers drawn from the generator's prior, then
 flown once in the real world), ``qlearning_insitu`` (the same learner trained
 by flying the real mission, real jammers included) and ``unaware`` (the
 jammer-unaware H0 tour, always flown: it is the reference of the
-interference reduction).
+interference reduction), ``ppo`` and ``dqn`` (the deep-RL baselines of
+:mod:`gdbn.inference.rl`, trained across missions of the world's prior and
+flown greedily; their bundles come from ``--rl-model POLICY=DIR`` or the
+suite's ``[rl]`` table, and a suite that flies one without a bundle is
+refused).
 
 The two Q-learning policies answer two questions. ``qlearning`` has the
 agent's information: neither has met the mission's jammers before its one
@@ -81,6 +85,7 @@ from gdbn.inference.evaluation_suite import (  # noqa: F401 (re-exported from th
     POLICIES,
     Q_POLICIES,
     REFERENCE_POLICY,
+    RL_POLICIES,
     SEED_STRIDE,
     SUITE_DIR,
     SUITE_SCHEMA,
@@ -126,7 +131,8 @@ log = logging.getLogger(__name__)
 
 EVALUATION_KIND = "gdbn-evaluation"
 # Relative cost of one flight, to start the slow ones first (better packing).
-_COST = {"bai": 10.0, "qlearning": 9.0, "qlearning_insitu": 8.0, "expert": 0.3, "unaware": 0.1}
+_COST = {"bai": 10.0, "qlearning": 9.0, "qlearning_insitu": 8.0, "ppo": 0.5, "dqn": 0.5,
+         "expert": 0.3, "unaware": 0.1}
 
 
 def _scenario_of(task: dict[str, Any]):
@@ -172,6 +178,10 @@ def _fly_task(task: dict[str, Any]) -> dict[str, Any]:
             if Q_POLICIES[policy] is not None:
                 params["training"] = Q_POLICIES[policy]
             record = fly_qlearning(scenario, random_state=int(scenario.seed), **params)
+        elif policy in RL_POLICIES:
+            from gdbn.inference.rl.suite import fly_rl_task
+
+            record = fly_rl_task(task, scenario)
         else:
             from gdbn.inference.baselines import fly_expert, fly_unaware
 
@@ -312,20 +322,18 @@ def evaluate(
     executor: Executor | Callable[[], Executor] | None = None,
     progress: bool | None = None,
     retries: int = 2,
-    figures: bool = True,
+    figures: bool = True, rl_models: dict[str, str | os.PathLike[str]] | None = None,
 ) -> EvaluationReport:
     """Run (or resume) an evaluation suite and write its results, summary and figures.
 
     Parameters
     ----------
     suite : Suite, str or path
-        A loaded suite, a built-in suite name (``"paper"``, ``"smoke"``) or a
-        suite TOML file.
+        A loaded suite, a built-in suite name (``"paper"``, ``"smoke"``) or a TOML file.
     out_dir : path
         Output directory; rerunning with the same suite and model resumes.
     model_dir : path, optional
-        World-model bundle written by ``gdbn train``; required when the suite
-        flies ``bai``.
+        World-model bundle of ``gdbn train``; required if the suite flies ``bai``.
     workers, scheduler, executor
         Where the flights run (as for ``gdbn generate``): ``workers`` 1 inline,
         ``W > 1`` a process pool, ``scheduler`` a Dask address; or an
@@ -336,6 +344,9 @@ def evaluate(
         Extra attempts of a flight whose worker process died.
     figures : bool
         Draw the figures.
+    rl_models : dict, optional
+        ``{"ppo": DIR, "dqn": DIR}`` (``gdbn rl train`` bundles) over the
+        suite's ``[rl]``; a flown ``ppo``/``dqn`` without one is refused.
 
     Returns
     -------
@@ -353,6 +364,7 @@ def evaluate(
         suite = load_suite(suite)
     root = Path(out_dir)
     model_dir, model_sha, train_seeds, seeding = _load_model(suite, model_dir)
+    rl = _resolve_rl(suite, rl_models)
     tasks = plan_tasks(suite)
     overlap = sorted({t["scenario_seed"] for t in tasks if t["scenario_seed"] in train_seeds})
     if overlap:
@@ -360,8 +372,8 @@ def evaluate(
             f"suite: scenario seed(s) {overlap[:5]} are seeds of the model's training missions; "
             "evaluation seeds must be disjoint from training (change seed_base or seeds)"
         )
-    state = _start_state(root, suite, model_dir, model_sha, seeding)
-    rows, todo = _pending(root, suite, tasks, model_dir)
+    state = _start_state(root, suite, model_dir, model_sha, seeding, rl)
+    rows, todo = _pending(root, suite, tasks, model_dir, rl)
     retried = deaths = 0
     if todo:
         retried, deaths = _fly_all(root, suite, todo, rows, state, executor=executor,
@@ -407,8 +419,18 @@ def _load_model(
     return model_dir, model_sha, train_seeds, seeding
 
 
+def _resolve_rl(suite: Suite, rl_models) -> dict[str, dict[str, Any]]:
+    """Bundles of the learned policies the suite flies (none: Stable-Baselines3 not needed)."""
+    if not rl_models and not any(p in RL_POLICIES for p in suite.policies):
+        return {}
+    from gdbn.inference.rl.suite import resolve_rl_bundles
+
+    return resolve_rl_bundles(suite, rl_models)
+
+
 def _start_state(
-    root: Path, suite: Suite, model_dir: Path | None, model_sha: str | None, seeding: str
+    root: Path, suite: Suite, model_dir: Path | None, model_sha: str | None, seeding: str,
+    rl: dict[str, dict[str, Any]] | None = None,
 ) -> dict[str, Any]:
     """Check the output directory against this configuration; return the running state.
 
@@ -421,6 +443,8 @@ def _start_state(
         "model_sha256": model_sha,
         "gdbn_version": gdbn.__version__,
     }
+    if rl:  # absent without learned policies, so older evaluations still resume
+        config["rl_manifest_sha256"] = {p: b["manifest_sha256"] for p, b in rl.items()}
     fingerprint = _fingerprint(config)
     _check_out_dir(root, fingerprint)
     state = {
@@ -432,11 +456,14 @@ def _start_state(
         "seeding": seeding,
         "status": "running",
     }
+    if rl:
+        state["rl_models"] = rl
     return state
 
 
 def _pending(
-    root: Path, suite: Suite, tasks: list[dict[str, Any]], model_dir: Path | None
+    root: Path, suite: Suite, tasks: list[dict[str, Any]], model_dir: Path | None,
+    rl: dict[str, dict[str, Any]] | None = None,
 ) -> tuple[dict[str, dict[str, Any]], list[dict[str, Any]]]:
     """Return the rows already on disk (by flight id) and the flights still to fly, slow first."""
     rows: dict[str, dict[str, Any]] = {}
@@ -454,6 +481,7 @@ def _pending(
             "model_dir": None if model_dir is None else str(model_dir),
             "agent": suite.agent.model_dump(),
             "qlearning": dict(suite.qlearning),
+            "rl_dirs": {p: b["dir"] for p, b in (rl or {}).items()},
             "keep_record": task["id"] == episode_id,
         })
     if rows:

@@ -25,6 +25,8 @@ STYLE = {
     "qlearning_insitu": dict(color="tab:red", marker="v",
                              label="Q-learning in situ (final flight)"),
     "unaware": dict(color="0.5", marker="x", ls="--", label="jammer-unaware H0 tour"),
+    "ppo": dict(color="tab:purple", marker="D", label="PPO (trained on the prior)"),
+    "dqn": dict(color="tab:brown", marker="P", label="DQN (trained on the prior)"),
 }
 XLABEL = {"regions": "regions N", "jammers": "jammers J"}
 

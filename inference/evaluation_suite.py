@@ -30,7 +30,9 @@ from gdbn.datasets.scenario import _loc_to_path, _short
 
 __all__ = [
     "BUILTIN_SUITES",
+    "COMPARATORS",
     "POLICIES",
+    "RL_POLICIES",
     "EvaluationError",
     "Suite",
     "load_suite",
@@ -39,9 +41,14 @@ __all__ = [
 ]
 
 SUITE_SCHEMA = 1
-POLICIES = ("expert", "bai", "qlearning", "qlearning_insitu", "unaware")
+# ppo and dqn come last so the other policies keep their bootstrap seeds
+POLICIES = ("expert", "bai", "qlearning", "qlearning_insitu", "unaware", "ppo", "dqn")
 # Q-learning policies and the training they force (None: the suite's [qlearning] decides).
 Q_POLICIES = {"qlearning": None, "qlearning_insitu": "in_situ"}
+# Deep-RL baselines (gdbn.inference.rl): each flies a bundle of `gdbn rl train`.
+RL_POLICIES = ("ppo", "dqn")
+# the learned baselines every other policy's interference is compared with
+COMPARATORS = (*Q_POLICIES, *RL_POLICIES)
 REFERENCE_POLICY = "unaware"
 SUITE_DIR = Path(__file__).with_name("suites")
 BUILTIN_SUITES = tuple(sorted(p.stem for p in SUITE_DIR.glob("*.toml")))
@@ -49,7 +56,7 @@ MAX_SUITE_BYTES = 1 << 20
 SEED_STRIDE = 1000
 
 Name = Annotated[StrictStr, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
-PolicyName = Literal["expert", "bai", "qlearning", "qlearning_insitu", "unaware"]
+PolicyName = Literal["expert", "bai", "qlearning", "qlearning_insitu", "unaware", "ppo", "dqn"]
 
 
 # Per-point metrics: name -> (kind, description). "mean" metrics average a row
@@ -70,6 +77,8 @@ _POINT_METRICS: dict[str, str] = {
     "interference_ratio_vs_qlearning": "pooled",
     "interference_ratio_vs_qlearning_insitu": "pooled",
     "interference_ratio_vs_qlearning_insitu_learning": "pooled",
+    "interference_ratio_vs_ppo": "pooled",
+    "interference_ratio_vs_dqn": "pooled",
     "loc_rmse_m": "pooled",
     "loc_rmse_posterior_mean_m": "pooled",
     # beside the RMSE over matched jammers: what it leaves out, and the agent's own limit
@@ -166,6 +175,9 @@ class Suite(_Strict):
     seed_base: Annotated[StrictInt, Field(ge=0, le=2**62)] = 1_000_000
     agent: AgentOptions = AgentOptions()
     qlearning: dict[str, Any] = {}
+    # [rl]: policy -> bundle directory of `gdbn rl train` (relative: to the suite's folder);
+    # `gdbn evaluate --rl-model ppo=DIR` overrides
+    rl: dict[Literal["ppo", "dqn"], Annotated[StrictStr, Field(min_length=1)]] = {}
     episode: EpisodeSpec | None = None
     checks: list[Check] = []
     points: Annotated[list[PointSpec], Field(min_length=1, max_length=1000)]

@@ -6,7 +6,11 @@ per-scenario means, a seeded percentile bootstrap over scenarios for pooled
 ratios, RMSE, spread and coverage; localisation from the one-to-one
 matching of :mod:`gdbn.inference.matching`, missed and spurious counted),
 each check of the suite with its measured value, and the text of the CSV
-and Markdown tables (written by :mod:`gdbn.inference.evaluation`).
+and Markdown tables (written by :mod:`gdbn.inference.evaluation`). Every
+policy that is not itself a learner is compared with each learned baseline
+the suite flies (``interference_ratio_vs_qlearning``, ``_vs_qlearning_insitu``,
+``_vs_ppo``, ``_vs_dqn``): a pooled ratio of summed interference with a
+bootstrap over the point's scenarios.
 """
 
 from __future__ import annotations
@@ -19,8 +23,8 @@ import numpy as np
 
 from gdbn.inference.evaluation_suite import (
     _POINT_METRICS,
+    COMPARATORS,
     POLICIES,
-    Q_POLICIES,
     REFERENCE_POLICY,
     Suite,
 )
@@ -167,8 +171,10 @@ def summarise(rows: list[dict[str, Any]], suite: Suite) -> dict[str, Any]:
                 metrics["interference_reduction_pooled"] = (
                     1 - s[0], 1 - s[2] if math.isfinite(s[2]) else math.nan,
                     1 - s[1] if math.isfinite(s[1]) else math.nan)
-            for j, q in enumerate(Q_POLICIES):
-                if p in Q_POLICIES or q not in per_policy:
+            # every non-learned policy against each learned baseline (Q-learning, PPO, DQN):
+            # pooled ratio of interference with a bootstrap over scenarios
+            for j, q in enumerate(COMPARATORS):
+                if p in COMPARATORS or q not in per_policy:
                     continue
                 qr = per_policy[q]
                 i_q = np.array([r["total_interference_w"] for r in qr])
@@ -222,12 +228,16 @@ _MD_COLUMNS = (
     ("I Q (W)", "qlearning", "total_interference_w", ".2e"),
     ("I Q in situ, final (W)", "qlearning_insitu", "total_interference_w", ".2e"),
     ("I Q in situ, learning (W)", "qlearning_insitu", "learning_interference_w", ".2e"),
+    ("I PPO (W)", "ppo", "total_interference_w", ".2e"),
+    ("I DQN (W)", "dqn", "total_interference_w", ".2e"),
     ("I unaware (W)", "unaware", "total_interference_w", ".2e"),
     ("reduction bai", "bai", "interference_reduction_pooled", ".3f"),
     ("bai / Q", "bai", "interference_ratio_vs_qlearning", ".3f"),
     ("bai / Q in situ, final", "bai", "interference_ratio_vs_qlearning_insitu", ".3f"),
     ("bai / Q in situ, learning", "bai", "interference_ratio_vs_qlearning_insitu_learning",
      ".3f"),
+    ("bai / PPO", "bai", "interference_ratio_vs_ppo", ".3f"),
+    ("bai / DQN", "bai", "interference_ratio_vs_dqn", ".3f"),
     ("T bai / expert", "bai", "time_ratio_vs_expert", ".3f"),
     ("T Q / expert", "qlearning", "time_ratio_vs_expert", ".3f"),
     ("jammers encountered", "bai", "jammers_encountered", ".0f"),
@@ -239,6 +249,8 @@ _MD_COLUMNS = (
     ("spurious", "bai", "spurious_estimates", ".0f"),
     ("Q complete", "qlearning", "complete", ".2f"),
     ("Q in situ complete", "qlearning_insitu", "complete", ".2f"),
+    ("PPO complete", "ppo", "complete", ".2f"),
+    ("DQN complete", "dqn", "complete", ".2f"),
 )
 
 

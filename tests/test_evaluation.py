@@ -248,7 +248,7 @@ def test_the_builtin_suites_load_and_the_paper_suite_has_the_issue_grid():
     assert {"paper", "smoke"} <= set(BUILTIN_SUITES)
     paper = load_suite("paper")
     assert paper.seeds_per_point >= 20
-    assert set(paper.policies) == {"expert", "bai", "qlearning", "qlearning_insitu"}
+    assert set(paper.policies) == {"expert", "bai", "qlearning", "qlearning_insitu", "ppo", "dqn"}
     grid = {(p.sweep, p.regions, p.jammers) for p in paper.points}
     assert {("regions", n, 3) for n in (5, 10, 15, 20, 25, 30)} <= grid
     assert {("jammers", 10, j) for j in range(1, 9)} <= grid
@@ -261,7 +261,7 @@ def test_the_builtin_suites_load_and_the_paper_suite_has_the_issue_grid():
     "mutation, field",
     [
         (lambda s: s.replace('name = "tiny"', 'name = "tiny"\ncolour = 3'), "colour: unknown key"),
-        (lambda s: s.replace('policies = ["expert", "bai"]', 'policies = ["expert", "dqn"]'),
+        (lambda s: s.replace('policies = ["expert", "bai"]', 'policies = ["expert", "a2c"]'),
          "policies[1]"),
         (lambda s: s.replace("seeds_per_point = 2", "seeds_per_point = 0"), "seeds_per_point"),
         (lambda s: s.replace('point = "J2"', 'point = "J9"'), "episode.point"),

@@ -38,10 +38,13 @@ from gdbn.inference.rl.env import ENV_DEFAULTS
 
 __all__ = ["DEFAULT_HYPERPARAMS", "DEFAULT_NET_ARCH", "train_policy"]
 
-# Chosen once, not tuned (a baseline in its library's customary settings):
-# SB3's defaults, with gamma 0.999 because a mission lasts ~300-400
-# decisions, a smaller PPO rollout, and DQN's exploration and target-update
-# schedules scaled to budgets of 10^5 timesteps.
+# A baseline in its library's customary settings: SB3's defaults (vf_coef and
+# max_grad_norm are SB3's, listed so tuning can vary them), with gamma 0.999
+# because a mission lasts ~300-400 decisions, a smaller PPO rollout, and DQN's
+# exploration and target-update schedules scaled to budgets of 10^5
+# timesteps. benchmarks/tune_rl.py reruns the search on training seeds only;
+# at 40k decisions no PPO candidate (reward scale 1 or 0.05) completed a
+# training mission, so nothing there yet justifies changing these.
 DEFAULT_HYPERPARAMS: dict[str, dict[str, Any]] = {
     "ppo": {
         "learning_rate": 3e-4, "n_steps": 1024, "batch_size": 64, "n_epochs": 10,
