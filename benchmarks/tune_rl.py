@@ -40,14 +40,17 @@ TUNE_SEED0 = 1_500_000_000  # held-out tuning missions: seeds >= 10**9, like tra
 QUICK_TIMESTEPS, FULL_TIMESTEPS = 40_000, 150_000
 QUICK_MISSIONS, FULL_MISSIONS = 20, 50
 
-# (name, algo, hyperparameter overrides, env overrides)
-CANDIDATES: list[tuple[str, str, dict, dict]] = [
+# (name, algo, hyperparameter overrides, env overrides[, training missions' N and J])
+CANDIDATES: list[tuple] = [
     ("ppo-first", "ppo", {}, {"reward_scale": 1.0}),
     ("ppo-scale0.05", "ppo", {}, {"reward_scale": 0.05}),
     ("ppo-scale0.05-g0.99", "ppo", {"gamma": 0.99}, {"reward_scale": 0.05}),
     ("ppo-scale0.05-n2048", "ppo", {"n_steps": 2048}, {"reward_scale": 0.05}),
     ("dqn-first", "dqn", {}, {"reward_scale": 1.0}),
     ("dqn-scale0.05", "dqn", {}, {"reward_scale": 0.05}),
+    # trained on N in 4..10 rather than 10 alone: a policy trained at N = 10 never saw
+    # empty target slots, and flew none of the smoke suite's N = 5 missions to the end
+    ("dqn-n4to10", "dqn", {}, {}, {"regions": (4, 10), "jammers": (1, 3)}),
 ]
 
 
@@ -68,10 +71,11 @@ def _candidate(task: tuple) -> dict:
     from gdbn.inference.rl.flight import RlPolicy
     from gdbn.inference.rl.training import train_policy
 
-    (name, algo, hyper, env), timesteps, n_missions, seed, root = task
+    (name, algo, hyper, env, *missions), timesteps, n_missions, seed, root = task
     t0 = time.perf_counter()
     m = train_policy(algo, Path(root) / name, timesteps=timesteps, seed=seed,
-                     checkpoint_every=10**9, hyperparameters=hyper, env_settings=env)
+                     checkpoint_every=10**9, hyperparameters=hyper, env_settings=env,
+                     **(missions[0] if missions else {}))
     train_s = time.perf_counter() - t0
     policy = RlPolicy.load(Path(root) / name, algo)
     flights = [policy.fly(random_scenario(10, 3, TUNE_SEED0 + i)) for i in range(n_missions)]
@@ -80,6 +84,7 @@ def _candidate(task: tuple) -> dict:
                  * r.total_interference_w for o, r in zip(lam, flights, strict=True)]
     return {
         "candidate": name, "algo": algo, "hyperparameters": hyper, "env": env,
+        "missions": m["training"],
         "timesteps": m["timesteps"], "train_s": round(train_s, 1),
         "steps_per_s": round(m["timesteps"] / train_s, 1),
         "greedy_complete": float(np.mean([r.complete for r in flights])),
