@@ -78,6 +78,7 @@ def _fly(task: tuple[int, int]) -> dict:
         expert_i=expert.total_interference_w,
         unaware_i=unaware.total_interference_w,
         unaware_time=unaware.completion_time_s,
+        unaware_complete=unaware.complete,
         errors_m=m.error_m[scored].tolist(),
         errors_mean_m=score["error_mean_m"][scored].tolist(),
         spread_m=score["spread_m"][scored].tolist(),
@@ -177,6 +178,19 @@ def run(quick: bool = False) -> dict:
         "ms_per_step_mean": float(np.mean([r["ms_per_step"] for r in rows])),
         "target_ms_per_step": 0.5,
         "by_jammers": by_j,
+        # The interference figure's trivial baseline, explicit: the straight
+        # (jammer-unaware H0) tour of the same scenarios, the reference of the
+        # reduction above.
+        "trivial_baseline": {
+            "how": "straight jammer-unaware H0 tour (fly_unaware) of the same scenarios; "
+            "its reduction vs itself is 0 by definition",
+            "unaware_interference_w_total": float(i_unaware.sum()),
+            "unaware_interference_w_mean": float(i_unaware.mean()),
+            "agent_interference_w_total": float(i_agent.sum()),
+            "unaware_time_ratio_mean": float(np.mean([r["unaware_time"] / r["expert_time"]
+                                                      for r in jammed])),
+            "unaware_complete_rate": float(np.mean([r["unaware_complete"] for r in jammed])),
+        },
         "fly_seconds": round(fly_s, 1),
     }
 

@@ -12,6 +12,16 @@ Figures (seeded: a rerun gives the same accuracy numbers; times vary):
   smallest clearance in radii, and the length overhead of the executed leg
   against the expert's evasive leg and against the straight leg (mean, max),
   for all legs and for single- and multi-jammer legs separately.
+- ``trivial_baseline``: the same reconstruction with every leg planned from
+  an *estimate* of its jammers instead of the truth, scored against the true
+  disks: each true centre jittered by an isotropic Gaussian (seeded) whose
+  2-D RMSE is the agent's measured theta* RMSE (10.3 m, bench_agent over the
+  jammers whose range the UAV entered; also at the paper's 20 m bound).
+  Jittered truth rather than a localisation run per leg: the estimate the
+  agent plans a leg from comes from its own flight's partial touches of the
+  disk, not from the expert's leg, so a per-leg localisation on the held-out
+  stream would measure a different (better informed) estimate; matching the
+  RMSE the agent actually achieves is the honest stand-in.
 - ``dictionary``: tokens, words, letters, legs seen.
 - ``fit_s``: :meth:`MotionDictionary.fit_dataset` wall time on the training
   set (K = 1000 missions in the full run, the training budget is ~15 s).
@@ -43,10 +53,37 @@ TRAIN_SEED, HELD_OUT_SEED = 1_000_001, 2_000_002  # disjoint mission seeds
 REGIONS, JAMMERS = 10, 3
 
 
-def reconstruction(md: MotionDictionary, legs: list) -> dict:
+#: theta* RMSE of the agent (bench_agent, README "Measured figures") and the paper's bound.
+AGENT_RMSE_M, PAPER_RMSE_M = 10.3, 20.0
+JITTER_SEED = 3_000_003
+
+
+def jittered(legs: list, rmse_m: float, seed: int = JITTER_SEED) -> list:
+    """Every leg's jammer centres moved by a Gaussian of 2-D RMSE ``rmse_m``.
+
+    Parameters
+    ----------
+    legs : list of EvasiveLeg
+    rmse_m : float
+        Root mean square distance of the estimate from the truth (per-axis
+        standard deviation ``rmse_m / sqrt(2)``).
+    seed : int
+
+    Returns
+    -------
+    list of ndarray of shape (J_leg, 2)
+    """
+    rng = np.random.default_rng(seed)
+    sd = rmse_m / np.sqrt(2.0)
+    return [lg.jammer_xy + rng.normal(0.0, sd, size=np.shape(lg.jammer_xy)) for lg in legs]
+
+
+def reconstruction(md: MotionDictionary, legs: list, plan_xy: list | None = None) -> dict:
     t0 = time.perf_counter()
+    plan_xy = [lg.jammer_xy for lg in legs] if plan_xy is None else plan_xy
     plans = [
-        md.plan_leg(lg.start_xy, lg.end_xy, lg.jammer_xy, lg.radius_m, lg.power_w) for lg in legs
+        md.plan_leg(lg.start_xy, lg.end_xy, xy, lg.radius_m, lg.power_w)
+        for lg, xy in zip(legs, plan_xy, strict=True)
     ]
     t1 = time.perf_counter()
     run = md.execute(plans)
@@ -134,6 +171,44 @@ def online_cost(md: MotionDictionary, legs: list, repeats: int) -> dict:
     }
 
 
+def trivial_baseline(md: MotionDictionary, legs: list) -> dict:
+    """Legs rebuilt from jittered jammer estimates (agent's RMSE, paper's bound), scored on truth.
+
+    Parameters
+    ----------
+    md : MotionDictionary
+    legs : list of EvasiveLeg
+
+    Returns
+    -------
+    dict
+        ``how``, and per RMSE the legs, legs rebuilt outside every true
+        disk, the fraction, the smallest true clearance in radii and the
+        overheads.
+    """
+    out: dict = {
+        "how": "legs planned from each true centre jittered by a seeded isotropic Gaussian "
+        f"with the agent's theta* RMSE ({AGENT_RMSE_M} m) instead of the truth, scored "
+        "against the true disks",
+        "jitter_seed": JITTER_SEED,
+    }
+    for name, rmse in (("agent_rmse", AGENT_RMSE_M), ("paper_rmse", PAPER_RMSE_M)):
+        est = jittered(legs, rmse)
+        err = np.concatenate([np.hypot(*(e - lg.jammer_xy).T) for e, lg in zip(est, legs)])
+        r = reconstruction(md, legs, est)
+        out[name] = {
+            "rmse_m": rmse,
+            "realised_rmse_m": float(np.sqrt(np.mean(err**2))),
+            "legs": r["legs"],
+            "legs_outside_disk": int(round(r["fraction_outside_disk"] * r["legs"])),
+            "fraction_outside_disk": r["fraction_outside_disk"],
+            "min_clearance_radii": r["min_clearance_radii"],
+            "overhead_vs_expert_mean": r["overhead_vs_expert_mean"],
+            "overhead_vs_straight_mean": r["overhead_vs_straight_mean"],
+        }
+    return out
+
+
 def run(quick: bool = False) -> dict:
     torch.set_num_threads(1)
     k_train, k_held = (60, 30) if quick else (1000, 100)
@@ -186,6 +261,7 @@ def run(quick: bool = False) -> dict:
                 "legs": md.n_legs_,
             },
             "reconstruction": reconstruction(md, legs),
+            "trivial_baseline": trivial_baseline(md, legs),
             "online": online_cost(md, legs, repeats=20 if quick else 100),
         }
     return result

@@ -25,6 +25,12 @@ reports, on the held-out missions:
   the eq. (7) H1 cost of the selected order over that of the expert's
   interference-aware H1 tour, and the same ratio for the expert's H0 order
   (what ignoring the jammers costs);
+- ``trivial_baseline``: the same figures for a length-only score (the
+  candidate's total length, no learned term) on the same candidates of the
+  same missions: the fraction of random permutations longer than the
+  expert's tour (and the missions where it is at least 95 %), and the length
+  ratio of the shortest candidate of the same pool, with and without the
+  expert's own tour;
 - the same figures on held-out missions with twice as many regions
   (``held_out_2n``: the leg features are meant to transfer to region sets of
   any size);
@@ -67,6 +73,7 @@ def evaluate(plan: PlanDictionary, plans, *, n_random=200, n_samples=32, seed=0,
     rng = np.random.default_rng(seed)
     beats, rho, arg, arg_ne, sel, sel_n, samp = [], [], [], [], [], [], []
     beats_learned, rho_learned = [], []
+    beats_len, arg_len, arg_ne_len = [], [], []
     for k, (P, o) in enumerate(plans):
         M = len(o)
         L0 = tour_cost(o, distance_matrix(P))
@@ -74,6 +81,7 @@ def evaluate(plan: PlanDictionary, plans, *, n_random=200, n_samples=32, seed=0,
         a_exp = float(plan.abnormality(P, o)[0])
         a_rand = plan.abnormality(P, rand).numpy()
         beats.append(float((a_rand > a_exp).mean()))
+        beats_len.append(float((_lengths(P, rand) > L0).mean()))
         learned = _learned(plan, P, np.concatenate([o[None], rand]))
         beats_learned.append(float((learned[1:] > learned[0]).mean()))
         nb = two_opt_neighbours(o).numpy()
@@ -87,11 +95,13 @@ def evaluate(plan: PlanDictionary, plans, *, n_random=200, n_samples=32, seed=0,
         lp = _lengths(P, pool)
         arg.append(lp[np.argmin(a_pool)] / L0)
         arg_ne.append(lp[1:][np.argmin(a_pool[1:])] / L0)
+        arg_len.append(lp.min() / L0)
+        arg_ne_len.append(lp[1:].min() / L0)
         samp.append(float(np.mean(_lengths(P, samples) / L0)))
         s = plan.select_plan(P, n_samples=n_samples, max_rounds=rounds, seed=seed + k)
         sel.append(tour_cost(s.order.numpy(), distance_matrix(P)) / L0)
         sel_n.append(s.n_scored)
-    beats = np.array(beats)
+    beats, beats_len = np.array(beats), np.array(beats_len)
     return {
         "missions": len(plans),
         "expert_vs_random": {
@@ -114,6 +124,17 @@ def evaluate(plan: PlanDictionary, plans, *, n_random=200, n_samples=32, seed=0,
         "select_ratio_max": float(np.max(sel)),
         "select_candidates_scored_mean": float(np.mean(sel_n)),
         "sample_ratio_mean": float(np.mean(samp)),
+        "trivial_baseline": {
+            "how": "length-only score: a candidate's total length, no learned term, on the "
+            "same candidates of the same missions",
+            "mean_fraction_beaten": float(beats_len.mean()),
+            "min_fraction_beaten": float(beats_len.min()),
+            "missions_at_least_95pct": float((beats_len >= 0.95).mean()),
+            "argmin_ratio_mean": float(np.mean(arg_len)),
+            "argmin_ratio_max": float(np.max(arg_len)),
+            "argmin_ratio_no_expert_mean": float(np.mean(arg_ne_len)),
+            "argmin_ratio_no_expert_max": float(np.max(arg_ne_len)),
+        },
     }
 
 
@@ -218,6 +239,15 @@ def run(quick: bool = False) -> dict:
         "score_200x31_ms": round(scoring_time_ms(plan), 2),
         "sample_16x31_ms": round(sampling_time_ms(plan), 2),
         "held_out": result,
+        # The headline (held-out missions where the expert beats >= 95 % of
+        # random permutations) beside its length-only baseline, at top level.
+        "trivial_baseline": {
+            "how": result["trivial_baseline"]["how"],
+            "missions_at_least_95pct": result["trivial_baseline"]["missions_at_least_95pct"],
+            "dictionary_missions_at_least_95pct": result["expert_vs_random"][
+                "missions_at_least_95pct"
+            ],
+        },
         "held_out_2n": result_2n,
     }
 

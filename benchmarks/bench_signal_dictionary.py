@@ -20,6 +20,12 @@ detection threshold for 0.05 false detections per km) and reports:
   jump particle filter step at 1000 and 100 particles on the same GDBN;
 - ``enumeration``: seconds of ``TraceEnum_ELBO`` and of ``infer_discrete``
   (MAP) enumerating ``J_t`` and the letters of a 200-step trace of the model;
+- ``trivial_baseline``: the same figures (AUC on the H1 legs, delays, false
+  detections per km on the held-out and the jammer-free missions) for a
+  plain SINR threshold detector: score ``-Gamma_t`` alone, the same
+  persistence rule, its threshold calibrated with the same
+  :func:`~gdbn.models.signal.calibration.calibrate_threshold` on the same
+  held-out jammer-free calibration streams to the same false-alarm rate;
 - ``targets``: the done-when figures (AUC >= 0.99, fit <= 15 s at K = 1000,
   false detections <= 0.1 per km, detector step well under 0.5 ms).
 
@@ -86,6 +92,92 @@ def _enumeration(signal, T: int = 200) -> dict:
     }
 
 
+def _persistence_rule(score: np.ndarray, threshold: float, k: int) -> tuple:
+    # The detector's rule on one padded batch: detected at t iff the last k
+    # valid scores all exceed the threshold; an onset is a rise of it.
+    detected = np.zeros(score.shape, dtype=bool)
+    for i, row in enumerate(score):
+        valid = np.flatnonzero(np.isfinite(row))
+        above = row[valid] > threshold
+        run = np.zeros(len(valid), dtype=np.int64)
+        for t, a in enumerate(above):
+            run[t] = run[t - 1] + 1 if a and t else int(a)
+        detected[i, valid] = run >= k
+    onset = detected & ~np.concatenate([np.zeros((len(score), 1), bool), detected[:, :-1]], 1)
+    return detected, onset
+
+
+def _streams(dataset, mission_ids=None) -> tuple:
+    # Every (mission, hypothesis) stream's SINR and jammed labels, in order.
+    cols = ["mission_id", "hypothesis", "sinr_db", "jammed"]
+    steps = dataset.steps(columns=cols)
+    c = {k: steps.column(k).to_numpy() for k in cols}
+    key = c["mission_id"].astype(np.int64) * 2 + c["hypothesis"].astype(np.int64)
+    if mission_ids is not None:
+        keep = np.isin(c["mission_id"].astype(np.int64), np.asarray(mission_ids, np.int64))
+        c, key = {k: v[keep] for k, v in c.items()}, key[keep]
+    cuts = np.flatnonzero(np.diff(key)) + 1
+    return (np.split(c["sinr_db"].astype(np.float64), cuts),
+            np.split(c["jammed"].astype(bool), cuts))
+
+
+def sinr_threshold_baseline(signal, train, heldout, free) -> dict:
+    """The trivial detector: a threshold on ``-Gamma_t``, calibrated as the dictionary's.
+
+    Parameters
+    ----------
+    signal : SignalDictionary
+        Fitted; gives the calibration missions, persistence, false-alarm rate
+        and step length, so the baseline is calibrated on the very streams
+        the dictionary's threshold was.
+    train, heldout, free : gdbn.datasets.storage.Dataset
+
+    Returns
+    -------
+    dict
+        ``threshold_db`` (detect when ``Gamma_t`` stays below it), the
+        calibration record, ``heldout`` (AUC, delays, false detections) and
+        ``jammer_free`` (false detections per km), and a one-line ``how``.
+    """
+    from gdbn.models.signal.calibration import calibrate_threshold
+    from gdbn.models.signal.evaluation import _crossings, _on_h1_legs, auc, pad_streams
+
+    sinr, jammed = _streams(train, signal.calibration_missions_)
+    nominal = [-s for s, j in zip(sinr, jammed, strict=True) if not j.any()]
+    km = sum(len(s) for s in nominal) * signal.step_m_ / 1000.0
+    calib = calibrate_threshold(
+        pad_streams(nominal), int(signal.persistence), signal.false_alarm_per_km, km
+    )
+    thr = calib["threshold"]
+
+    def measure(dataset) -> dict:
+        # The same definitions as SignalDictionary.evaluate (its private
+        # helpers, so the baseline's figures cannot drift from the dictionary's).
+        cols = ["mission_id", "hypothesis", "leg", "leg_jammer"]
+        steps = dataset.steps(columns=cols)
+        c = {k: steps.column(k).to_numpy().astype(np.int64) for k in cols}
+        on_leg = _on_h1_legs(c["mission_id"], c["hypothesis"], c["leg"], c["leg_jammer"])
+        s, j = _streams(dataset)
+        score = pad_streams([-x for x in s])
+        detected, onset = _persistence_rule(score, thr, int(signal.persistence))
+        flat = np.concatenate([-x for x in s])
+        lab = np.concatenate(j)
+        block = type("Block", (), {"detected": detected, "onset": onset})
+        return {"auc_h1_legs": auc(flat[on_leg], lab[on_leg]), "auc_all_steps": auc(flat, lab),
+                **_crossings(block, j, signal.step_m_)}
+
+    h, jf = measure(heldout), measure(free)
+    return {
+        "how": "threshold on -Gamma_t alone (no learned term), same persistence, calibrated "
+        "on the same held-out jammer-free streams to the same false-alarm rate",
+        "threshold_db": -thr,
+        "calibration": calib,
+        "heldout": h,
+        "jammer_free": {k: jf[k] for k in ("jammer_free_km", "false_detections",
+                                           "false_detections_per_km")},
+    }
+
+
 def run(quick: bool = False) -> dict:
     torch.set_num_threads(1)
     from gdbn.datasets.storage import load_dataset
@@ -128,6 +220,8 @@ def run(quick: bool = False) -> dict:
         out["jammer_free"] = {
             k: jf[k] for k in ("missions", "jammer_free_km", "false_detections")
         } | {"false_detections_per_km": jf["false_detections_per_km"]}
+
+        out["trivial_baseline"] = sinr_threshold_baseline(signal, train, heldout, free)
 
         # Speed on a held-out stream that crosses jammers.
         steps = heldout.steps(columns=["mission_id", "hypothesis", "sinr_db"], hypothesis=0)
