@@ -94,16 +94,20 @@ def _enumeration(signal, T: int = 200) -> dict:
 
 def _persistence_rule(score: np.ndarray, threshold: float, k: int) -> tuple:
     # The detector's rule on one padded batch: detected at t iff the last k
-    # valid scores all exceed the threshold; an onset is a rise of it.
+    # valid scores all exceed the threshold; an onset is a rise of it. NaN
+    # steps (dropouts, padding) are skipped, as the detector and the
+    # calibration skip them: a dropout inside a detection starts no new one.
     detected = np.zeros(score.shape, dtype=bool)
+    onset = np.zeros(score.shape, dtype=bool)
     for i, row in enumerate(score):
         valid = np.flatnonzero(np.isfinite(row))
         above = row[valid] > threshold
         run = np.zeros(len(valid), dtype=np.int64)
         for t, a in enumerate(above):
             run[t] = run[t - 1] + 1 if a and t else int(a)
-        detected[i, valid] = run >= k
-    onset = detected & ~np.concatenate([np.zeros((len(score), 1), bool), detected[:, :-1]], 1)
+        det = run >= k
+        detected[i, valid] = det
+        onset[i, valid] = det & ~np.concatenate([[False], det[:-1]])
     return detected, onset
 
 
