@@ -15,7 +15,7 @@ i < 20 (``--quick``: i < 1), disjoint from every evaluation seed (demos
 100 000+, bench_agent 200 000+ and 300 000+, the paper and worlds suites
 1 000 000+, the smoke suite 2 000 000+: inference/suites/*.toml; Q-learning's
 tuning below 100 000). The world model is trained as bench_agent's
-(``generate_dataset(seed=0)``, 1000 missions; ``--quick``: 60). Score, per
+(``generate_dataset(seed=0)``, 1000 missions; ``--quick``: 60; or ``--world DIR``). Score, per
 row: completion rate, then the mean over scenarios of objective (5) of the
 agent over the expert's (``length + lambda_2 / lambda_1 * interference``),
 lower first; beside them the pooled interference reduction vs the straight
@@ -102,6 +102,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--scenarios", type=int, default=20)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--world", type=Path, default=None,
+                        help="a saved world model to fly instead of training one")
     args = parser.parse_args(argv)
     n = 1 if args.quick else args.scenarios
     if not 1 <= n <= 100_000:
@@ -110,12 +112,15 @@ def main(argv: list[str] | None = None) -> list[dict]:
     overrides = grid(args.quick)
     with tempfile.TemporaryDirectory(prefix="tune_agent_") as tmp:
         root = Path(tmp)
-        generate_dataset(root / "data", missions=60 if args.quick else 1000, regions=10,
-                         jammers=3, seed=0, workers=2, progress=False)
-        WorldModel.fit(root / "data", random_state=0).save(root / "model")
+        model = args.world
+        if model is None:
+            generate_dataset(root / "data", missions=60 if args.quick else 1000, regions=10,
+                             jammers=3, seed=0, workers=2, progress=False)
+            model = root / "model"
+            WorldModel.fit(root / "data", random_state=0).save(model)
         tasks = [(o, s, j) for o in overrides for s, j in scen]
         with ProcessPoolExecutor(args.workers, initializer=_init,
-                                 initargs=(str(root / "model"),)) as ex:
+                                 initargs=(str(model),)) as ex:
             flights = list(ex.map(_fly, tasks))
     rows = []
     for i, o in enumerate(overrides):

@@ -39,9 +39,23 @@ def test_tune_signal_quick(capsys):
     assert sorted(r["persistence"] for r in rows) == [1, 2, 3]
 
 
-def test_tune_agent_quick(capsys):
+@pytest.fixture(scope="module")
+def world_dir(tmp_path_factory):
+    # One small world model shared by the agent and localiser sweeps (their
+    # quick mode would each train the same one).
+    from gdbn.datasets.generate import generate_dataset
+    from gdbn.models.world import WorldModel
+
+    root = tmp_path_factory.mktemp("tune_world")
+    generate_dataset(root / "data", missions=60, regions=10, jammers=3, seed=0, workers=2,
+                     progress=False)
+    WorldModel.fit(root / "data", random_state=0).save(root / "model")
+    return str(root / "model")
+
+
+def test_tune_agent_quick(capsys, world_dir):
     mod = importlib.import_module("benchmarks.tune_agent")
-    rows = mod.main(["--quick"])
+    rows = mod.main(["--quick", "--world", world_dir])
     default = _check(rows, capsys.readouterr().out, 2)
     assert default["override"] == {} and default["change"] == "none"
     assert 0.0 <= default["complete_rate"] <= 1.0
@@ -58,3 +72,14 @@ def test_tune_agent_rejects_seeds_outside_its_range():
     mod = importlib.import_module("benchmarks.tune_agent")
     with pytest.raises(ValueError, match="--scenarios"):
         mod.main(["--scenarios", "0"])
+
+
+def test_tune_localiser_quick(capsys, world_dir):
+    mod = importlib.import_module("benchmarks.tune_localiser")
+    rows = mod.main(["--quick", "--world", world_dir])
+    default = _check(rows, capsys.readouterr().out, 2)
+    assert default["override"] == {} and default["change"] == "none"
+    assert default["missed"] <= default["encountered"]
+    d = mod.defaults()
+    for name, alts in mod.ALTERNATIVES.items():
+        assert d[name] not in alts, f"{name}: an alternative equals the default"
