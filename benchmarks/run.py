@@ -3,7 +3,10 @@
 Each ``benchmarks/bench_*.py`` module exposes ``run(quick: bool = False) -> dict``.
 ``make bench`` runs them all in full; ``--quick`` gives a smoke run;
 ``--only NAME`` picks suites. Figures land in ``OUT/results.json`` and are
-printed as they arrive.
+printed as they arrive. ``--tune`` runs instead the tuning scripts
+(``benchmarks/tune_NAME.py``, :data:`TUNING`; ``--only`` picks among them),
+each printing the table its default came from; their rows land in
+``OUT/tuning.json``.
 """
 
 from __future__ import annotations
@@ -30,6 +33,9 @@ SUITES = [
     "evaluate",
 ]
 
+#: Every default chosen by tuning has one of these (issue 15, item 5).
+TUNING = ["qlearning", "signal", "agent", "localiser"]
+
 
 def _machine() -> dict:
     import os
@@ -46,8 +52,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("out/bench"))
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--only", nargs="*", default=None)
+    parser.add_argument("--tune", action="store_true", help="run the tuning scripts")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
+    if args.tune:
+        return _tune(args)
     report = {"machine": _machine(), "quick": args.quick, "suites": {}}
     failed = False
     for name in args.only or SUITES:
@@ -71,6 +80,21 @@ def main(argv: list[str] | None = None) -> int:
         (args.out / "results.json").write_text(json.dumps(report, indent=2, default=str))
     print(f"[bench] report: {args.out / 'results.json'}")
     return 1 if failed else 0
+
+
+def _tune(args: argparse.Namespace) -> int:
+    # The tuning scripts, each in quick mode with --quick; rows to tuning.json.
+    report = {"machine": _machine(), "quick": args.quick, "tuning": {}}
+    for name in args.only or TUNING:
+        if name not in TUNING:
+            raise ValueError(f"--only: expected tuning scripts among {TUNING}; got {name!r}")
+        print(f"[tune] {name} ...", flush=True)
+        module = importlib.import_module(f"benchmarks.tune_{name}")
+        rows = module.main(["--quick"] if args.quick else [])
+        report["tuning"][name] = rows
+        (args.out / "tuning.json").write_text(json.dumps(report, indent=2, default=str))
+    print(f"[tune] report: {args.out / 'tuning.json'}")
+    return 0
 
 
 if __name__ == "__main__":

@@ -83,3 +83,13 @@ def test_tune_localiser_quick(capsys, world_dir):
     d = mod.defaults()
     for name, alts in mod.ALTERNATIVES.items():
         assert d[name] not in alts, f"{name}: an alternative equals the default"
+
+
+def test_run_registers_every_tuning_script():
+    from pathlib import Path
+
+    from benchmarks.run import TUNING
+
+    here = Path(__file__).resolve().parent.parent / "benchmarks"
+    scripts = sorted(p.stem[len("tune_"):] for p in here.glob("tune_*.py"))
+    assert sorted(TUNING) == [s for s in scripts if s != "table"]
