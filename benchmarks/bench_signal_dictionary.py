@@ -39,6 +39,7 @@ import json
 import tempfile
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import torch
@@ -166,7 +167,7 @@ def sinr_threshold_baseline(signal, train, heldout, free) -> dict:
         detected, onset = _persistence_rule(score, thr, int(signal.persistence))
         flat = np.concatenate([-x for x in s])
         lab = np.concatenate(j)
-        block = type("Block", (), {"detected": detected, "onset": onset})
+        block = SimpleNamespace(detected=detected, onset=onset)
         return {"auc_h1_legs": auc(flat[on_leg], lab[on_leg]), "auc_all_steps": auc(flat, lab),
                 **_crossings(block, j, signal.step_m_)}
 

@@ -82,3 +82,27 @@ def test_plan_length_only_baseline_beside_the_dictionary(plan_and_missions):
     assert tb["argmin_ratio_no_expert_max"] <= out["argmin_ratio_no_expert_max"] + 1e-12
     # the pool holds the expert's own tour: its shortest is at most 1x it
     assert tb["argmin_ratio_max"] <= 1.0 + 1e-12
+
+
+def test_sinr_threshold_baseline_is_calibrated_like_the_dictionary(tmp_path):
+    from benchmarks.bench_signal_dictionary import _streams, sinr_threshold_baseline
+    from gdbn.models.signal import SignalDictionary
+    from gdbn.models.signal.evaluation import pad_streams
+
+    def data(name, k, jammers, seed):
+        return load_dataset(generate_dataset(tmp_path / name, missions=k, regions=6,
+                                             jammers=jammers, seed=seed, workers=1,
+                                             progress=False), verify=False)
+
+    train, held, free = data("train", 30, 2, 31), data("held", 6, 2, 32), data("free", 6, 0, 33)
+    signal = SignalDictionary(random_state=0).fit_dataset(train)
+    out = sinr_threshold_baseline(signal, train, held, free)
+    assert out["how"] and np.isfinite(out["threshold_db"])
+    # the baseline's rule on its own calibration streams gives the onsets the
+    # calibration counted at its threshold
+    sinr, jammed = _streams(train, signal.calibration_missions_)
+    nominal = pad_streams([-s for s, j in zip(sinr, jammed) if not j.any()])
+    _, onset = _persistence_rule(nominal, -out["threshold_db"], signal.persistence)
+    assert int(onset.sum()) == out["calibration"]["onsets_at_threshold"]
+    assert 0.0 <= out["heldout"]["auc_h1_legs"] <= 1.0
+    assert out["jammer_free"]["jammer_free_km"] > 0
