@@ -46,7 +46,7 @@ ALTERNATIVES = {
     "merge_distance_m": (5.0, 20.0),
     "n_mcmc_steps": (4, 16),
     "ess_threshold": (0.3, 0.7),
-    "defensive_prob": (0.0, 0.2),
+    "defensive_prob": (0.05, 0.2),
     "regenerate": (False,),
 }
 
