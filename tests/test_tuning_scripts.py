@@ -93,3 +93,23 @@ def test_run_registers_every_tuning_script():
     here = Path(__file__).resolve().parent.parent / "benchmarks"
     scripts = sorted(p.stem[len("tune_"):] for p in here.glob("tune_*.py"))
     assert sorted(TUNING) == [s for s in scripts if s != "table"]
+
+
+def test_tune_localiser_alternatives_are_valid_options():
+    # every row of the full sweep must build a localiser (quick mode flies two)
+    from gdbn.datasets.generator import random_scenario
+    from gdbn.inference.localisation import JammerLocaliser
+
+    mod = importlib.import_module("benchmarks.tune_localiser")
+    known = random_scenario(5, 1, 500_000).model_copy(update={"jammers": []})
+    for override in mod.grid():
+        JammerLocaliser(known, n_particles=64, seed=0, **override)
+
+
+def test_tune_agent_alternatives_are_valid_settings():
+    from gdbn.inference.agent import ActiveInferenceAgent
+
+    mod = importlib.import_module("benchmarks.tune_agent")
+    for override in mod.grid():
+        agent = ActiveInferenceAgent(None, **override)
+        assert all(getattr(agent, k) == v for k, v in override.items())
