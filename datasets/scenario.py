@@ -157,8 +157,8 @@ class Scenario(_Strict):
         return self.model_dump(mode="json", by_alias=True)
 
 
-class ScenarioError(ValueError):
-    """A scenario file or dict that does not satisfy schema 1.
+class SchemaError(ValueError):
+    """A file or dict that does not satisfy its schema (scenario or world).
 
     Attributes
     ----------
@@ -166,11 +166,20 @@ class ScenarioError(ValueError):
         One line per problem, each naming the field path and the offending value.
     """
 
+    #: What the document is, in messages; each schema's subclass names its own.
+    document = "document"
+
     def __init__(self, problems: list[str], source: str | None = None):
         self.problems = list(problems)
         self.source = source
-        head = f"invalid scenario{f' {source}' if source else ''}"
+        head = f"invalid {self.document}{f' {source}' if source else ''}"
         super().__init__(head + ":\n" + "\n".join(f"  - {p}" for p in self.problems))
+
+
+class ScenarioError(SchemaError):
+    """A scenario file or dict that does not satisfy schema 1 (see :class:`SchemaError`)."""
+
+    document = "scenario"
 
 
 def _loc_to_path(loc: Iterable[Any]) -> str:
@@ -241,6 +250,40 @@ def _cross_field_problems(s: Scenario) -> list[str]:
     return problems
 
 
+def describe_problem(err: dict[str, Any], document: str) -> str:
+    """Return one pydantic error as ``"path: message, got value"`` in the users' terms."""
+    path = _loc_to_path(err["loc"])
+    msg = err["msg"]
+    if err["type"] == "extra_forbidden":
+        msg = f"unknown key (not part of {document} schema 1)"
+    elif err["type"] == "missing":
+        msg = "missing required field"
+    elif err["type"] == "finite_number":
+        msg += " (NaN and infinities are non-finite)"
+    return f"{path}: {msg}, got {_short(err.get('input'))}"
+
+
+def check_schema_header(data: Any, error: type[SchemaError], source: str | None) -> None:
+    """Refuse anything but a table whose ``schema`` is exactly the integer 1.
+
+    Shared by the scenario and world schemas; ``error`` is the schema's
+    :class:`SchemaError` subclass, whose ``document`` names the file kind.
+    """
+    if not isinstance(data, dict):
+        raise error(
+            [f"<root>: expected a table/object of {error.document} fields, "
+             f"got {type(data).__name__}"],
+            source,
+        )
+    if "schema" not in data:
+        raise error(["schema: missing; expected 1"], source)
+    # exactly the integer 1: not true, not 1.0
+    if type(data.get("schema")) is not int or data.get("schema") != SCHEMA_VERSION:
+        raise error(
+            [f"schema: unsupported version {_short(data.get('schema'))}; expected 1"], source
+        )
+
+
 def parse_scenario(data: Any, source: str | None = None) -> Scenario:
     """Validate a scenario given as a dict (parsed JSON or TOML).
 
@@ -260,18 +303,7 @@ def parse_scenario(data: Any, source: str | None = None) -> Scenario:
     ScenarioError
         Listing every problem, each with its field path and value.
     """
-    if not isinstance(data, dict):
-        raise ScenarioError(
-            [f"<root>: expected a table/object of scenario fields, got {type(data).__name__}"],
-            source,
-        )
-    if "schema" not in data:
-        raise ScenarioError(["schema: missing; expected 1"], source)
-    # exactly the integer 1: not true, not 1.0
-    if type(data.get("schema")) is not int or data.get("schema") != SCHEMA_VERSION:
-        raise ScenarioError(
-            [f"schema: unsupported version {_short(data.get('schema'))}; expected 1"], source
-        )
+    check_schema_header(data, ScenarioError, source)
     for key, limit in (("targets", MAX_TARGETS), ("jammers", MAX_JAMMERS)):
         value = data.get(key)
         if isinstance(value, list) and len(value) > limit:
@@ -280,17 +312,7 @@ def parse_scenario(data: Any, source: str | None = None) -> Scenario:
     try:
         scenario = Scenario.model_validate(data)
     except ValidationError as exc:
-        problems = []
-        for err in exc.errors(include_url=False):
-            path = _loc_to_path(err["loc"])
-            msg = err["msg"]
-            if err["type"] == "extra_forbidden":
-                msg = "unknown key (not part of scenario schema 1)"
-            elif err["type"] == "missing":
-                msg = "missing required field"
-            elif err["type"] == "finite_number":
-                msg += " (NaN and infinities are non-finite)"
-            problems.append(f"{path}: {msg}, got {_short(err.get('input'))}")
+        problems = [describe_problem(err, "scenario") for err in exc.errors(include_url=False)]
         raise ScenarioError(problems, source) from None
     problems = _cross_field_problems(scenario)
     if problems:
@@ -298,23 +320,25 @@ def parse_scenario(data: Any, source: str | None = None) -> Scenario:
     return scenario
 
 
-def _read_bytes(path: Path) -> bytes:
+def read_document_bytes(path: Path, error: type[SchemaError] = ScenarioError) -> bytes:
+    """Read a scenario or world file of at most ``MAX_FILE_BYTES``, as ``error`` on failure."""
+    what = error.document
     try:
         size = path.stat().st_size
     except FileNotFoundError:
-        raise ScenarioError([f"<file>: no such file {str(path)!r}"]) from None
+        raise error([f"<file>: no such file {str(path)!r}"]) from None
     except OSError as exc:
-        raise ScenarioError([f"<file>: cannot read {str(path)!r}: {exc.strerror}"]) from None
+        raise error([f"<file>: cannot read {str(path)!r}: {exc.strerror}"]) from None
     if path.is_dir():
-        raise ScenarioError([f"<file>: {str(path)!r} is a directory, expected a scenario file"])
+        raise error([f"<file>: {str(path)!r} is a directory, expected a {what} file"])
     if size > MAX_FILE_BYTES:
-        raise ScenarioError(
+        raise error(
             [f"<file>: {size} bytes is larger than the {MAX_FILE_BYTES} byte limit"], str(path)
         )
     try:
         return path.read_bytes()
     except OSError as exc:
-        raise ScenarioError([f"<file>: cannot read {str(path)!r}: {exc.strerror}"]) from None
+        raise error([f"<file>: cannot read {str(path)!r}: {exc.strerror}"]) from None
 
 
 def decode_scenario_text(raw: bytes, fmt: Literal["json", "toml"], source: str | None) -> Any:
@@ -344,13 +368,16 @@ def decode_scenario_text(raw: bytes, fmt: Literal["json", "toml"], source: str |
         raise ScenarioError([f"<file>: {exc}"], source) from None
 
 
-def _format_of(path: Path) -> Literal["json", "toml"]:
+def document_format(
+    path: Path, error: type[SchemaError] = ScenarioError
+) -> Literal["json", "toml"]:
+    """Return a file's format by its extension, ``.json`` or ``.toml`` (else ``error``)."""
     suffix = path.suffix.lower()
     if suffix == ".json":
         return "json"
     if suffix == ".toml":
         return "toml"
-    raise ScenarioError(
+    raise error(
         [f"<file>: unknown extension {suffix or '(none)'!r}; expected .json or .toml"], str(path)
     )
 
@@ -365,8 +392,8 @@ def load_scenario(path: str | os.PathLike[str]) -> Scenario:
         schema 1; the message lists every problem with its field path.
     """
     path = Path(path)
-    fmt = _format_of(path)
-    data = decode_scenario_text(_read_bytes(path), fmt, str(path))
+    fmt = document_format(path)
+    data = decode_scenario_text(read_document_bytes(path), fmt, str(path))
     return parse_scenario(data, str(path))
 
 
@@ -409,7 +436,7 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
 def save_scenario(scenario: Scenario, path: str | os.PathLike[str]) -> Path:
     """Write a scenario as JSON or TOML (by extension), atomically."""
     path = Path(path)
-    fmt = _format_of(path)
+    fmt = document_format(path)
     data = scenario.to_dict()
     text = json.dumps(data, indent=2) + "\n" if fmt == "json" else _toml_dumps(data)
     atomic_write_text(path, text)

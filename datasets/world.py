@@ -26,19 +26,22 @@ from typing import Annotated, Any, Literal
 from pydantic import ConfigDict, Field, StrictFloat, StrictInt, ValidationError, model_validator
 
 from gdbn.datasets.scenario import (
-    MAX_FILE_BYTES,
     BaseStationConfig,
     ChannelConfig,
     ObjectiveConfig,
     PositiveFloat,
     ScenarioError,
+    SchemaError,
     UavConfig,
     _loc_to_path,
-    _short,
     _Strict,
     _toml_dumps,
     atomic_write_text,
+    check_schema_header,
     decode_scenario_text,
+    describe_problem,
+    document_format,
+    read_document_bytes,
 )
 
 __all__ = [
@@ -189,20 +192,10 @@ class World(_Strict):
         return self.to_dict() == other.to_dict()
 
 
-class WorldError(ValueError):
-    """A world file or dict that does not satisfy world schema 1.
+class WorldError(SchemaError):
+    """A world file or dict that does not satisfy world schema 1 (see ``SchemaError``)."""
 
-    Attributes
-    ----------
-    problems : list of str
-        One line per problem, each naming the field path and the offending value.
-    """
-
-    def __init__(self, problems: list[str], source: str | None = None):
-        self.problems = list(problems)
-        self.source = source
-        head = f"invalid world{f' {source}' if source else ''}"
-        super().__init__(head + ":\n" + "\n".join(f"  - {p}" for p in self.problems))
+    document = "world"
 
 
 def _cross_field_problems(w: World) -> list[str]:
@@ -236,21 +229,13 @@ def _cross_field_problems(w: World) -> list[str]:
 def _validation_problems(exc: ValidationError) -> list[str]:
     problems = []
     for err in exc.errors(include_url=False):
-        path = _loc_to_path(err["loc"])
-        msg = err["msg"]
-        if err["type"] == "extra_forbidden":
-            msg = "unknown key (not part of world schema 1)"
-        elif err["type"] == "missing":
-            msg = "missing required field"
-        elif err["type"] == "finite_number":
-            msg += " (NaN and infinities are non-finite)"
-        elif err["type"] == "value_error":
-            # a range check of JammerPrior: its message starts with the field's name
-            field, _, rest = msg.removeprefix("Value error, ").partition(": ")
-            path, msg = f"{path}.{field}" if path != "<root>" else field, rest
-            problems.append(f"{path}: {msg}")
+        if err["type"] != "value_error":
+            problems.append(describe_problem(err, "world"))
             continue
-        problems.append(f"{path}: {msg}, got {_short(err.get('input'))}")
+        # a range check of JammerPrior: its message starts with the field's name
+        path = _loc_to_path(err["loc"])
+        field, _, rest = err["msg"].removeprefix("Value error, ").partition(": ")
+        problems.append(f"{f'{path}.{field}' if path != '<root>' else field}: {rest}")
     return problems
 
 
@@ -274,18 +259,7 @@ def parse_world(data: Any, source: str | None = None) -> World:
     WorldError
         Listing every problem, each with its field path and value.
     """
-    if not isinstance(data, dict):
-        raise WorldError(
-            [f"<root>: expected a table/object of world fields, got {type(data).__name__}"],
-            source,
-        )
-    if "schema" not in data:
-        raise WorldError(["schema: missing; expected 1"], source)
-    # exactly the integer 1: not true, not 1.0
-    if type(data.get("schema")) is not int or data.get("schema") != WORLD_SCHEMA_VERSION:
-        raise WorldError(
-            [f"schema: unsupported version {_short(data.get('schema'))}; expected 1"], source
-        )
+    check_schema_header(data, WorldError, source)
     try:
         world = World.model_validate(data)
     except ValidationError as exc:
@@ -298,32 +272,6 @@ def parse_world(data: Any, source: str | None = None) -> World:
     return world
 
 
-def _format_of(path: Path) -> Literal["json", "toml"]:
-    suffix = path.suffix.lower()
-    if suffix in (".json", ".toml"):
-        return "json" if suffix == ".json" else "toml"
-    raise WorldError(
-        [f"<file>: unknown extension {suffix or '(none)'!r}; expected .json or .toml"], str(path)
-    )
-
-
-def _read_bytes(path: Path) -> bytes:
-    try:
-        if path.is_dir():
-            raise WorldError([f"<file>: {str(path)!r} is a directory, expected a world file"])
-        size = path.stat().st_size
-        if size > MAX_FILE_BYTES:
-            raise WorldError(
-                [f"<file>: {size} bytes is larger than the {MAX_FILE_BYTES} byte limit"],
-                str(path),
-            )
-        return path.read_bytes()
-    except FileNotFoundError:
-        raise WorldError([f"<file>: no such file {str(path)!r}"]) from None
-    except OSError as exc:
-        raise WorldError([f"<file>: cannot read {str(path)!r}: {exc.strerror}"]) from None
-
-
 def load_world(path: str | os.PathLike[str]) -> World:
     """Read and validate a world file (``.toml`` or ``.json``).
 
@@ -334,8 +282,8 @@ def load_world(path: str | os.PathLike[str]) -> World:
         world schema 1; the message lists every problem with its field path.
     """
     path = Path(path)
-    fmt = _format_of(path)
-    raw = _read_bytes(path)
+    fmt = document_format(path, WorldError)
+    raw = read_document_bytes(path, WorldError)
     try:
         data = decode_scenario_text(raw, fmt, str(path))
     except ScenarioError as exc:  # the decoding problems are the same for both schemas
@@ -346,7 +294,7 @@ def load_world(path: str | os.PathLike[str]) -> World:
 def save_world(world: World, path: str | os.PathLike[str]) -> Path:
     """Write a world as JSON or TOML (by extension), atomically."""
     path = Path(path)
-    fmt = _format_of(path)
+    fmt = document_format(path, WorldError)
     data = world.to_dict()
     text = json.dumps(data, indent=2) + "\n" if fmt == "json" else _toml_dumps(data)
     atomic_write_text(path, text)
