@@ -71,6 +71,8 @@ class _Settings:
     exit_m: float | None
     skim_quantiles: tuple[float, ...]
     inside_mass_min: float | None
+    epistemic_weight: float
+    probe_angle_deg: float
     seed: int
 
 
@@ -149,6 +151,19 @@ class ActiveInferenceAgent(BaseEstimator):
         remembered while the posterior still misses them, so the disk the
         UAV has just left is not re-entered at the price of a clear path.
         Closed-loop pricing only (ignored when ``exit_m`` is None). None: off.
+    epistemic_weight : float
+        Metres of flight one nat of expected information about a jammer
+        posterior is worth: each candidate's cost is its risk (eq. 21) minus
+        this times its expected information gain (the entropy of the
+        jammed/clear pattern it would observe under the weighted particles,
+        :func:`~gdbn.inference.agent_information.expected_information_gain`),
+        the expected free energy of the path, and the candidates gain the
+        information-seeking probes (skims just outside the estimated disk,
+        touches aimed ``probe_angle_deg`` along its boundary from the first
+        contact). 0: the risk alone and no probes (the flights of before).
+    probe_angle_deg : float
+        Angle, seen from theta*, between the first boundary contact and the
+        aimed touch of a probe (both ways round). 0: skims only.
     seed : int
         Seed of the particle systems and the plan samples.
 
@@ -177,6 +192,8 @@ class ActiveInferenceAgent(BaseEstimator):
         exit_m: float | None = 2.0,
         skim_quantiles: tuple[float, ...] = (0.1, 0.3, 0.5, 0.7, 0.9),
         inside_mass_min: float | None = 0.5,
+        epistemic_weight: float = 0.0,
+        probe_angle_deg: float = 5.0,
         seed: int = 0,
     ):
         self.world_model = world_model
@@ -192,6 +209,8 @@ class ActiveInferenceAgent(BaseEstimator):
         self.exit_m = exit_m
         self.skim_quantiles = skim_quantiles
         self.inside_mass_min = inside_mass_min
+        self.epistemic_weight = epistemic_weight
+        self.probe_angle_deg = probe_angle_deg
         self.seed = seed
 
     def __sklearn_clone__(self) -> ActiveInferenceAgent:
@@ -216,7 +235,8 @@ class ActiveInferenceAgent(BaseEstimator):
                 "rescue_after_steps": 0, "seed": 0}
         for name, low in ints.items():
             check_scalar(getattr(self, name), name, numbers.Integral, min_val=low)
-        for name in ("violation_cost_m", "switch_margin_m", "rescue_exposure_m"):
+        for name in ("violation_cost_m", "switch_margin_m", "rescue_exposure_m",
+                     "epistemic_weight", "probe_angle_deg"):
             check_scalar(getattr(self, name), name, numbers.Real, min_val=0.0)
         if self.exit_m is not None:
             check_scalar(self.exit_m, "exit_m", numbers.Real, min_val=0.0)
@@ -233,6 +253,7 @@ class ActiveInferenceAgent(BaseEstimator):
             violation_cost_m=self.violation_cost_m, switch_margin_m=self.switch_margin_m,
             rescue_after_steps=self.rescue_after_steps, rescue_exposure_m=self.rescue_exposure_m,
             exit_m=self.exit_m, skim_quantiles=skim, inside_mass_min=self.inside_mass_min,
+            epistemic_weight=self.epistemic_weight, probe_angle_deg=self.probe_angle_deg,
             seed=self.seed,
         )
 
@@ -252,6 +273,8 @@ class ActiveInferenceAgent(BaseEstimator):
             "exit_m": settings.exit_m,
             "skim_quantiles": list(settings.skim_quantiles),
             "inside_mass_min": settings.inside_mass_min,
+            "epistemic_weight": settings.epistemic_weight,
+            "probe_angle_deg": settings.probe_angle_deg,
         }
 
     # ------------------------------------------------------------------ fly
@@ -292,6 +315,10 @@ class ActiveInferenceAgent(BaseEstimator):
                 RuntimeWarning,
                 stacklevel=2,
             )
+        # the estimates flush the localiser (the flush may merge trackers):
+        # take them first, so that the posterior dump below lists the same
+        # trackers in the same order (tracker i is the one of estimate i)
+        estimates = run.jammer_estimates()
         extra = {
             "agent": self._settings_record(settings),
             "order": run.flown_order,
@@ -310,7 +337,7 @@ class ActiveInferenceAgent(BaseEstimator):
             policy="bai",
             sinr_db=run.sinr_db,
             wall_time_s=time.perf_counter() - t0,
-            jammer_estimates=run.jammer_estimates(),
+            jammer_estimates=estimates,
             detections=run.detections,
             dropped_observations=run.dropped,
             extra=extra,
