@@ -21,6 +21,7 @@ import numpy as np
 from gdbn.datasets.env import PointChannel
 from gdbn.datasets.scenario import Scenario
 from gdbn.inference.agent_geometry import _segment_distance
+from gdbn.inference.agent_information import _Information
 from gdbn.inference.agent_legs import _LegPlanner
 from gdbn.inference.agent_pricing import _Pricing
 from gdbn.inference.localisation import JammerLocaliser
@@ -28,7 +29,7 @@ from gdbn.inference.localisation import JammerLocaliser
 __all__: list[str] = []
 
 
-class _Flight(_LegPlanner, _Pricing):
+class _Flight(_LegPlanner, _Pricing, _Information):
     """State of one flight (kept apart so an agent can fly many missions).
 
     Parameters
@@ -101,6 +102,7 @@ class _Flight(_LegPlanner, _Pricing):
         self.active_goal: np.ndarray | None = None
         self._unexplained: list[np.ndarray] = []  # jammed positions the posterior missed
         self._checked_step = -1
+        self.contacts: list[np.ndarray] = []  # first jammed position of every jammed run
 
     # ------------------------------------------------------------- planning
 
@@ -257,6 +259,8 @@ class _Flight(_LegPlanner, _Pricing):
         # the UAV knows the nominal SINR of every position (mission information)
         self.jammed_now = z < float(self._nominal_db(pos)) - self.localiser.jam_threshold_db
         self.jammed_run = self.jammed_run + 1 if self.jammed_now else 0
+        if self.jammed_run == 1:
+            self.contacts.append(pos.copy())
         if not self.jammed_now:
             self.last_clear = pos.copy()
         info = self.detector.step(z)

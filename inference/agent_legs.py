@@ -159,6 +159,8 @@ class _LegPlanner:
             return
         self._evading = True
         candidates, cont_index = self._candidates(pos, goal, threats)
+        if self.agent.epistemic_weight > 0:
+            candidates = candidates + self._probes(pos, goal, threats)
         cost, exposure = self._score(candidates, threats)
         leaves = self._leaves_area(candidates)
         if cont_index is not None:
@@ -174,6 +176,9 @@ class _LegPlanner:
                 cost = np.concatenate([cost, arc_cost])
                 exposure = np.concatenate([exposure, arc_exp])
                 leaves = np.concatenate([leaves, self._leaves_area(arcs)])
+        if self.agent.epistemic_weight > 0:
+            # expected free energy: risk minus the worth of the information
+            cost = cost - self.agent.epistemic_weight * self._information(candidates, threats)
         self.candidates_scored += len(candidates)
         pick = self._pick(candidates, cost, exposure, leaves, cont_index, least_exposed)
         self._start_path(candidates[pick], goal)
