@@ -15,10 +15,11 @@ ratio, one point per weight) as a PNG.
 Usage::
 
     python -m benchmarks.sweep_efe [--quick] [--model DIR] [--weights 0,5,10]
-        [--scenarios N] [--png docs/efe_sweep.png] [--chosen W]
+        [--scenarios N] [--png docs/efe_sweep.png] [--chosen W] [--replot A.json,B.json]
 
 Without ``--model`` a world model is trained first (K = 1000 missions, seed 0;
 200 with ``--quick``). ``--quick`` flies 10 scenarios at weights 0, 10.
+``--replot`` merges the tables of earlier runs (same scenarios) and only draws.
 """
 
 from __future__ import annotations
@@ -164,7 +165,17 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--scenarios", type=int, default=None)
     ap.add_argument("--png", default="docs/efe_sweep.png")
     ap.add_argument("--chosen", type=float, default=None, help="weight marked as the default")
+    ap.add_argument("--replot", default=None,
+                    help="comma-separated JSON of earlier sweeps: merge and plot, no flights")
     args = ap.parse_args(argv)
+    if args.replot:
+        parts = [json.loads(Path(f).read_text()) for f in args.replot.split(",")]
+        table = sorted((t for p in parts for t in p["table"]), key=lambda t: t["weight"])
+        out = {"scenarios": parts[0]["scenarios"], "tuning_seeds": parts[0]["tuning_seeds"],
+               "table": table}
+        plot(table, Path(args.png), args.chosen)
+        print(json.dumps(out, indent=2))
+        return out
     default_w = "0,10" if args.quick else "0,2,5,10,20,40"
     weights = [float(w) for w in (args.weights or default_w).split(",")]
     if any(w < 0 for w in weights):

@@ -21,7 +21,11 @@ One loop ties the paper's four stages together:
    in objective (5): the geometric form of eq. 21 under the gated model,
    priced closed loop - a disk entered is detected at once and left, see
    ``exit_m``) is executed through the Kalman attractor (eq. 14). Legs with no
-   jammer estimate near them fly the nominal word (straight).
+   jammer estimate near them fly the nominal word (straight). The cost is an
+   expected free energy: that risk minus ``epistemic_weight`` times the
+   expected information the path's jammed/clear observations bring about
+   the posteriors (:mod:`gdbn.inference.agent_information`, which also adds
+   skims and aimed touches of the estimated disks to the candidates).
 
 The agent never reads the scenario's jammers: it builds its own view of the
 world from the scenario with the jammer list removed.
@@ -161,6 +165,11 @@ class ActiveInferenceAgent(BaseEstimator):
         information-seeking probes (skims just outside the estimated disk,
         touches aimed ``probe_angle_deg`` along its boundary from the first
         contact). 0: the risk alone and no probes (the flights of before).
+        The default, 60 m/nat, is chosen by ``benchmarks/sweep_efe.py`` on
+        tuning seeds 500000+: over 0, 3, 10, 30, 60, 120 it takes theta*'s
+        RMSE from 10.1 m to 1.4 m at an interference reduction of 0.977
+        (0.980 at 0) and a time ratio of 1.028 (1.034 at 0); 120 gains
+        0.4 m more for 0.003 of reduction.
     probe_angle_deg : float
         Angle, seen from theta*, between the first boundary contact and the
         aimed touch of a probe (both ways round). 0: skims only.
@@ -192,7 +201,7 @@ class ActiveInferenceAgent(BaseEstimator):
         exit_m: float | None = 2.0,
         skim_quantiles: tuple[float, ...] = (0.1, 0.3, 0.5, 0.7, 0.9),
         inside_mass_min: float | None = 0.5,
-        epistemic_weight: float = 0.0,
+        epistemic_weight: float = 60.0,
         probe_angle_deg: float = 5.0,
         seed: int = 0,
     ):

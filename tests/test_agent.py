@@ -242,7 +242,7 @@ def test_settings_record_is_unchanged_by_the_estimator_api(world):
         "scales": [1.05], "replan_every": 4, "violation_cost_m": 50.0,
         "switch_margin_m": 10.0, "rescue_after_steps": 10, "rescue_exposure_m": 2.0,
         "exit_m": 2.0, "skim_quantiles": [0.1, 0.3, 0.5, 0.7, 0.9], "inside_mass_min": 0.5,
-        "epistemic_weight": 0.0, "probe_angle_deg": 5.0,
+        "epistemic_weight": 60.0, "probe_angle_deg": 5.0,
     }
 
 
