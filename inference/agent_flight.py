@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from gdbn.datasets.env import PointChannel
+from gdbn.datasets.physics import linear_to_db
 from gdbn.datasets.scenario import Scenario
 from gdbn.inference.agent_geometry import _segment_distance
 from gdbn.inference.agent_information import _Information
@@ -278,7 +279,7 @@ class _Flight(_LegPlanner, _Pricing, _Information):
 
     def _nominal_db(self, pos: np.ndarray) -> float:
         signal = self._point.signal_w(float(pos[0]), float(pos[1]))
-        return 10.0 * math.log10(signal / self._point.noise_w)
+        return linear_to_db(signal / self._point.noise_w)
 
     # -------------------------------------------------------------- outputs
 

@@ -199,7 +199,7 @@ _LIBRARY = ("gdbn", "models", "inference", "datasets")
 # Channel equations still written in another slice's files on this branch
 # (issue 13, "One physics"): each is a one-line change to a physics call,
 # left to the merge; the count pins them so no new one can hide here.
-_PENDING_OTHER_SLICES = {"inference/agent_flight.py": 1}
+_PENDING_OTHER_SLICES: dict[str, int] = {}
 
 
 def _code_lines(source: str) -> list[tuple[int, str]]:
