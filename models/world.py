@@ -24,8 +24,10 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from threadpoolctl import threadpool_limits
 
 from gdbn.bundle import BundleError, read_bundle, sha256_file, write_bundle
+from gdbn.executors import limit_threads
 from gdbn.models.training import DICTIONARIES, dictionary_classes
 
 __all__ = ["DICTIONARIES", "WORLD_MODEL_KIND", "WorldModel"]
@@ -107,7 +109,12 @@ class WorldModel:
             say(f"fitting the {name} dictionary")
             t0 = time.perf_counter()
             kwargs = {"random_state": random_state, **options.get(name, {})}
-            parts[name] = klass(**kwargs).fit_dataset(dataset, shard_map=shard_map)
+            # One BLAS and one torch thread in this process: the merges and the
+            # vocabulary fits then give the same bits whatever threads the
+            # environment allows (a Dask nanny exports OMP_NUM_THREADS=1, a
+            # shell does not), so the bundle is the same on every engine.
+            with threadpool_limits(limits=1), limit_threads(1):
+                parts[name] = klass(**kwargs).fit_dataset(dataset, shard_map=shard_map)
             timings[f"{name}_s"] = round(time.perf_counter() - t0, 3)
         manifest_path = Path(dataset.path) / "manifest.json"
         training = {
