@@ -34,7 +34,7 @@ SUITES = [
 ]
 
 #: Every default chosen by tuning has one of these (issue 15, item 5).
-TUNING = ["qlearning", "signal", "agent", "localiser"]
+TUNING = ["qlearning", "signal", "agent", "localiser", "rl"]
 
 
 def _machine() -> dict:

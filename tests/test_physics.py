@@ -85,7 +85,11 @@ def test_elevation_los_probability_agrees_across_namespaces(h, alt, ab):
     d = math.sqrt(h * h + alt * alt)
     with np.errstate(over="ignore"):  # (150, 15) overflows exp(): the limit is 0 in all three
         vals = _three(lambda x: physics.elevation_los_probability(x, alt, a, b), d)
-    _agree(vals)
+    # torch divides a float by a tensor through the tensor's reciprocal, which can
+    # be 1 ulp off; straight above the CBS (alt / d = 1) asin turns that ulp into
+    # 1.5e-8 rad, a few 1e-12 in P. So P agrees to 1e-10 absolute (P is in [0, 1]).
+    for v in vals[1:]:
+        assert v == pytest.approx(vals[0], rel=RTOL, abs=1e-10)
     assert 0.0 <= vals[0] <= 1.0
 
 
