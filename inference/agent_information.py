@@ -1,7 +1,7 @@
 """Epistemic value of candidate paths: the expected information gain of expected free energy.
 
 This module owns the information half of the agent's expected free energy
-(docs/design.md, "Decisions on the paper's loose ends"): a candidate path is
+(docs/design.md, "Active sensing"): a candidate path is
 scored by its risk (eq. 21, :mod:`gdbn.inference.agent_pricing`) minus
 ``epistemic_weight`` times the expected information it brings about each
 jammer posterior, and the information-seeking words offered beside the
