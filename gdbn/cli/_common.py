@@ -18,7 +18,8 @@ from pathlib import Path
 import typer
 
 __all__ = [
-    "EXIT_USAGE", "MAX_FLIGHT_SEED", "MAX_SEED", "PROGRESS_OPTION", "app", "batch_job_errors",
+    "EXIT_USAGE", "MAX_FLIGHT_SEED", "MAX_SEED", "PROGRESS_OPTION", "SCHEDULER_OPTION",
+    "WORKERS_OPTION", "app", "batch_job_errors",
     "check_job_options", "check_out_file", "check_seed", "fail", "scenario_app",
     "stage_progress", "strict_json",
 ]
@@ -46,6 +47,9 @@ MAX_FLIGHT_SEED = 2**31 - 1
 PROGRESS_OPTION = typer.Option(
     "--progress/--no-progress", help="Progress bar on stderr (default: on a terminal)."
 )
+# Shared by the batch jobs that fan out (generate, train, evaluate).
+WORKERS_OPTION = typer.Option(help="Worker processes (default: all cores; 1 = inline).")
+SCHEDULER_OPTION = typer.Option(help="Dask scheduler address (needs the [dask] extra).")
 
 
 def fail(message: str) -> None:

@@ -10,6 +10,8 @@ import typer
 
 from gdbn.cli._common import (
     PROGRESS_OPTION,
+    SCHEDULER_OPTION,
+    WORKERS_OPTION,
     app,
     batch_job_errors,
     check_job_options,
@@ -31,12 +33,8 @@ def generate(
     ] = None,
     seed: Annotated[int, typer.Option(help="Seed (>= 0).")] = 0,
     shard_size: Annotated[int, typer.Option(help="Missions per shard (>= 1).")] = 25,
-    workers: Annotated[
-        int | None, typer.Option(help="Worker processes (default: all cores; 1 = inline).")
-    ] = None,
-    scheduler: Annotated[
-        str | None, typer.Option(help="Dask scheduler address (needs the [dask] extra).")
-    ] = None,
+    workers: Annotated[int | None, WORKERS_OPTION] = None,
+    scheduler: Annotated[str | None, SCHEDULER_OPTION] = None,
     progress: Annotated[bool | None, PROGRESS_OPTION] = None,
     world: Annotated[Path | None, WORLD_OPTION] = None,
 ) -> None:

@@ -9,6 +9,8 @@ import typer
 
 from gdbn.cli._common import (
     PROGRESS_OPTION,
+    SCHEDULER_OPTION,
+    WORKERS_OPTION,
     app,
     batch_job_errors,
     check_job_options,
@@ -26,12 +28,8 @@ def evaluate(
     model: Annotated[
         Path | None, typer.Option(help="World-model bundle (required if the suite flies bai).")
     ] = None,
-    workers: Annotated[
-        int | None, typer.Option(help="Worker processes (default: all cores; 1 = inline).")
-    ] = None,
-    scheduler: Annotated[
-        str | None, typer.Option(help="Dask scheduler address (needs the [dask] extra).")
-    ] = None,
+    workers: Annotated[int | None, WORKERS_OPTION] = None,
+    scheduler: Annotated[str | None, SCHEDULER_OPTION] = None,
     progress: Annotated[bool | None, PROGRESS_OPTION] = None,
     allow_world_mismatch: Annotated[bool, ALLOW_MISMATCH_OPTION] = False,
     rl_model: Annotated[

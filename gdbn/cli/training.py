@@ -10,6 +10,8 @@ import typer
 
 from gdbn.cli._common import (
     PROGRESS_OPTION,
+    SCHEDULER_OPTION,
+    WORKERS_OPTION,
     app,
     batch_job_errors,
     check_job_options,
@@ -24,12 +26,8 @@ def train(
     data: Annotated[Path, typer.Option(help="Dataset directory written by `gdbn generate`.")],
     out: Annotated[Path, typer.Option(help="Model bundle directory to write.")],
     seed: Annotated[int, typer.Option(help="Seed of every dictionary (>= 0).")] = 0,
-    workers: Annotated[
-        int | None, typer.Option(help="Worker processes (default: all cores; 1 = inline).")
-    ] = None,
-    scheduler: Annotated[
-        str | None, typer.Option(help="Dask scheduler address (needs the [dask] extra).")
-    ] = None,
+    workers: Annotated[int | None, WORKERS_OPTION] = None,
+    scheduler: Annotated[str | None, SCHEDULER_OPTION] = None,
     config: Annotated[
         Path | None,
         typer.Option(help="Hyperparameters: a TOML (or .json) file of [plan], [motion] and "
