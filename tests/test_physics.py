@@ -200,15 +200,10 @@ _EQUATION_PATTERNS = {
 }
 _ALLOWED = {"datasets/physics.py"}
 _LIBRARY = ("gdbn", "models", "inference", "datasets")
-# Channel equations still written in another slice's files on this branch
-# (issue 13, "One physics"): each is a one-line change to a physics call,
-# left to the merge; the count pins them so no new one can hide here.
-_PENDING_OTHER_SLICES: dict[str, int] = {}
 
 
 def _code_lines(source: str) -> list[tuple[int, str]]:
     """Lines of code with comments and string literals (docstrings too) blanked."""
-    lines = source.splitlines()
     keep: dict[int, list[str]] = {}
     for tok in tokenize.generate_tokens(io.StringIO(source).readline):
         if tok.type in (tokenize.COMMENT, tokenize.STRING, tokenize.NL, tokenize.NEWLINE):
@@ -216,7 +211,6 @@ def _code_lines(source: str) -> list[tuple[int, str]]:
         if tok.type == getattr(tokenize, "FSTRING_START", -1):
             continue
         keep.setdefault(tok.start[0], []).append(tok.string)
-    del lines
     return [(n, " ".join(toks)) for n, toks in sorted(keep.items())]
 
 
@@ -245,7 +239,7 @@ def test_no_channel_equation_outside_the_physics_module():
         if rel in _ALLOWED:
             continue
         hits = equation_hits(path.read_text())
-        if hits and len(hits) != _PENDING_OTHER_SLICES.get(rel):
+        if hits:
             offenders[rel] = hits
     assert not offenders, f"channel equations outside datasets/physics.py: {offenders}"
 
