@@ -197,11 +197,16 @@ def test_tour_uses_only_targets_live_at_step_zero():
     sc = scenario(
         [(200.0, 200.0), {"position": [800.0, 800.0], "appear_step": 50}, (700.0, 300.0)]
     )
-    planner = ExpertPlanner(sc)
+    planner = ExpertPlanner(sc, replan=False)
     for h in (0, 1):
         assert sorted(planner.tour(h).tolist()) == [0, 1, 3]
     demo = planner.demonstrate(1)
     assert sorted(demo.target_at[demo.target_at >= 0].tolist()) == [0, 2]
+    # re-planning (the default) keeps the step-0 tour and visits the late target too
+    replanned = ExpertPlanner(sc)
+    assert sorted(replanned.tour(1).tolist()) == [0, 1, 3]
+    assert sorted(replanned.demonstrate(1).target_at[replanned.demonstrate(1).target_at >= 0]
+                  .tolist()) == [0, 1, 2]
 
 
 # --------------------------------------------------------------------------- demonstrations

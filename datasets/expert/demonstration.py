@@ -1,8 +1,8 @@
 """The expert's records: one demonstration and one planned leg.
 
 This module owns :class:`Demonstration`, what the expert writes for one
-mission under one hypothesis, and :class:`_Leg`, a planned leg before
-resampling.
+mission under one hypothesis (with its knowledge log: what it knew when),
+and :class:`_Leg`, a planned leg before resampling.
 """
 
 from __future__ import annotations
@@ -11,6 +11,8 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+
+from gdbn.datasets.expert.knowledge import KnowledgeEntry
 
 
 class _Leg(NamedTuple):
@@ -72,6 +74,21 @@ class Demonstration:
     objective : float
         ``lambda_1 * length_m + lambda_2 * total_interference_w``, objective (5),
         in the scenario's world.
+    knowledge : tuple of KnowledgeEntry
+        What the expert knew when: one entry per (re-)plan, the first at
+        step 0. A mission without target events has that one entry.
+    vanished : tuple of int
+        Targets that vanished before the expert visited them (not misses).
+    unreachable : tuple of int
+        Those of ``vanished`` that appeared too late to reach (see
+        :func:`~gdbn.datasets.expert.knowledge.target_outcomes`).
+
+    Notes
+    -----
+    On a mission with target events (:mod:`gdbn.datasets.expert.replan`),
+    ``order`` lists the targets in visit order, ``leg`` indexes
+    ``waypoints`` (one per flown piece: a leg, a leg cut short by an event,
+    a hover at home) and ``target_at`` marks where each target was visited.
 
     References
     ----------
@@ -94,6 +111,9 @@ class Demonstration:
     length_m: float
     total_interference_w: float
     objective: float
+    knowledge: tuple[KnowledgeEntry, ...] = ()
+    vanished: tuple[int, ...] = ()
+    unreachable: tuple[int, ...] = ()
 
     @property
     def n_steps(self) -> int:

@@ -30,13 +30,21 @@ Modelling choices (documented here once):
   SINR feels: the disks' (eq. 6) under the gated model, every jammer's,
   everywhere, under the physical one (docs/design.md, "Decisions on the
   paper's loose ends").
-- The expert plans over the targets live at step 0 (``appear_step == 0``);
-  targets that appear later are not part of its tour. Node ids in ``order``
-  and ``tour`` stay the scenario's (0 = start, i = ``targets[i - 1]``).
+- The eq. (7) tour is over the targets live at step 0 (``appear_step ==
+  0``). On a mission whose targets appear or vanish, the demonstration
+  re-plans at every such event from where the UAV is, over the live
+  unvisited targets, and logs what it knew when
+  (:mod:`gdbn.datasets.expert.replan`); ``replan=False`` keeps the step-0
+  plan (targets that appear later are never visited). A mission without
+  target events is flown exactly as the static expert always flew it. Node
+  ids in ``order`` and ``tour`` stay the scenario's (0 = start, i =
+  ``targets[i - 1]``).
 - Jammers are taken at their step-0 positions and as always active (the
-  default scenarios have static jammers active from step 0); the recorded
-  ``sinr_db`` and ``feasible`` are nevertheless measured with the full
-  :class:`~gdbn.datasets.channel.Channel`, which moves and activates them.
+  default scenarios have static jammers active from step 0); a re-plan at
+  step t takes moving jammers where the scenario's motion puts them at t.
+  The recorded ``sinr_db`` and ``feasible`` are nevertheless measured with
+  the full :class:`~gdbn.datasets.channel.Channel`, which moves and
+  activates them.
 - An endpoint (region) inside a jamming disk makes (5d) infeasible there: the
   leg leaves (or enters) that disk radially, the shortest exposure, and the
   demonstration is flagged ``feasible=False``.
@@ -52,6 +60,12 @@ import numpy as np
 from gdbn.datasets import physics
 from gdbn.datasets.expert.demonstration import Demonstration, _Leg
 from gdbn.datasets.expert.grid import GridPlanner
+from gdbn.datasets.expert.knowledge import (
+    has_target_events,
+    start_knowledge,
+    target_outcomes,
+    visited_targets,
+)
 from gdbn.datasets.expert.polyline import (
     _check_positive,
     _point_segment_distance,
@@ -59,6 +73,7 @@ from gdbn.datasets.expert.polyline import (
     resample_polyline,
 )
 from gdbn.datasets.expert.radio import _RadioField, _segment_interference
+from gdbn.datasets.expert.replan import dynamic_demonstration
 from gdbn.datasets.expert.tangent import _tangent_graph_path, tangent_graph
 from gdbn.datasets.scenario import Scenario
 from gdbn.datasets.tour import distance_matrix, mission_graph, solve_tour, tour_cost, two_opt
@@ -80,6 +95,9 @@ class ExpertPlanner:
         resampled points never land inside a disk.
     arc_tol_m : float
         Largest distance between an arc around a disk and its chords.
+    replan : bool
+        Re-plan at target events (appear, vanish); ``False`` flies the
+        step-0 plan only, as the expert did before dynamic missions.
 
     Notes
     -----
@@ -94,6 +112,7 @@ class ExpertPlanner:
         grid_m: float = 4.0,
         margin_m: float = 1.0,
         arc_tol_m: float = 0.02,
+        replan: bool = True,
     ):
         if not isinstance(scenario, Scenario):
             raise ValueError(f"scenario: expected a Scenario, got {type(scenario).__name__}")
@@ -105,6 +124,9 @@ class ExpertPlanner:
             raise ValueError(f"margin_m: expected a finite number >= 0, got {margin_m!r}")
         self.margin_m = float(margin_m)
         self.arc_tol_m = _check_positive("arc_tol_m", arc_tol_m)
+        if not isinstance(replan, (bool, np.bool_)):
+            raise TypeError(f"replan: expected True or False, got {replan!r}")
+        self.replan = bool(replan)
         if self.margin_m > 0 and self.arc_tol_m >= self.margin_m:
             raise ValueError(
                 f"arc_tol_m: expected less than margin_m ({self.margin_m:g}), got {arc_tol_m!r}"
@@ -240,6 +262,38 @@ class ExpertPlanner:
         """
         f = self.plan_field
         return tangent_graph(a_xy, b_xy, f.jammer_xy, f.radius_m)
+
+    def planner_at_step(self, step: int) -> ExpertPlanner:
+        """Return the planner of this mission with the jammers where they are at ``step``.
+
+        The scenario's jammer motion (``position + velocity_mps * step *
+        step_duration_s``) places each jammer; static jammers give ``self``.
+
+        Parameters
+        ----------
+        step : int
+            Time step, >= 0.
+
+        Returns
+        -------
+        ExpertPlanner
+        """
+        if isinstance(step, bool) or not isinstance(step, (int, np.integer)) or step < 0:
+            raise ValueError(f"step: expected an integer >= 0, got {step!r}")
+        sc = self.scenario
+        if step == 0 or all(j.velocity_mps == (0.0, 0.0) for j in sc.jammers):
+            return self
+        t_s = int(step) * sc.step_duration_s
+        jammers = [
+            j.model_copy(update={"position": (j.position[0] + j.velocity_mps[0] * t_s,
+                                              j.position[1] + j.velocity_mps[1] * t_s)})
+            for j in sc.jammers
+        ]
+        return ExpertPlanner(
+            sc.model_copy(update={"jammers": jammers}),
+            grid_m=self.grid_m, margin_m=self.margin_m, arc_tol_m=self.arc_tol_m,
+            replan=self.replan,
+        )
 
     # ------------------------------------------------------------------ low level
 
@@ -446,8 +500,15 @@ class ExpertPlanner:
         Section III-A; problem (5).
         """
         h = self._check_hypothesis(hypothesis)
-        if h in self._demos:
-            return self._demos[h]
+        if h not in self._demos:
+            if self.replan and has_target_events(self.scenario):
+                self._demos[h] = dynamic_demonstration(self, h)
+            else:
+                self._demos[h] = self._static_demonstration(h)
+        return self._demos[h]
+
+    def _static_demonstration(self, h: int) -> Demonstration:
+        """Fly the step-0 plan to the end (no re-plan)."""
         order = self.tour(0)
         n = len(order)
         legs = []
@@ -487,7 +548,12 @@ class ExpertPlanner:
         felt = trace.effective_interference_w.numpy().astype(np.float64)
         length = float(sum(_polyline_length(lg.poly) for lg in legs))
         total = float(felt.sum())
-        demo = Demonstration(
+        vanished = unreachable = ()
+        if has_target_events(self.scenario):  # replan=False on a dynamic mission
+            vanished, unreachable = target_outcomes(
+                self.scenario, path, visited_targets(self.scenario, path)
+            )
+        return Demonstration(
             hypothesis=h,
             order=order,
             tour=self.tour(h),
@@ -504,9 +570,10 @@ class ExpertPlanner:
             length_m=length,
             total_interference_w=total,
             objective=self.lambda_distance * length + self.lambda_interference * total,
+            knowledge=(start_knowledge(self.nodes_xy, self.live, order),),
+            vanished=vanished,
+            unreachable=unreachable,
         )
-        self._demos[h] = demo
-        return demo
 
 
 def expert_demonstrations(
