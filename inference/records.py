@@ -1,10 +1,20 @@
-"""Run records: what a flown mission leaves behind (schema 1).
+"""Run records: what a flown mission leaves behind (schemas 1 and 2).
 
 This module owns the public contract between policies (the active-inference
 agent, the expert, Q-learning), the CLI, the evaluation suite and users'
 scripts: one JSON document per flown mission. It validates on load and on
 construction, and builds a record from a finished :class:`UavJammingEnv`
 episode so that every policy's metrics are computed the same way.
+
+Schema 2 adds what dynamic missions (targets that appear or vanish,
+docs/design.md, "Worlds") need: ``knowledge``, the policy's log of what it
+knew when (one entry per (re-)plan: step, events, position, live targets,
+plan), and ``vanished`` / ``unreachable``, the targets that vanished before
+they were visited (not counted in ``missed``) and those of them that
+appeared too late to reach. A record is written with the lowest schema that
+holds its content: one without any of these is schema 1, byte for byte as
+before, so schema-1 readers keep reading every record of a mission without
+target events; schema-1 files load unchanged.
 """
 
 from __future__ import annotations
@@ -12,7 +22,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from pydantic import (
     BaseModel,
@@ -25,16 +35,21 @@ from pydantic import (
     model_validator,
 )
 
+from gdbn.datasets.expert.knowledge import EVENT_KINDS, has_target_events, target_outcomes
 from gdbn.datasets.scenario import _loc_to_path, _short, atomic_write_text
 
-RUN_SCHEMA_VERSION = 1
+#: The newest run-record schema; :data:`RUN_SCHEMAS` lists every one this module reads.
+RUN_SCHEMA_VERSION = 2
+RUN_SCHEMAS = (1, 2)
+#: The fields schema 2 adds; a record holding none of them is written as schema 1.
+SCHEMA2_FIELDS = ("knowledge", "vanished", "unreachable")
 
 Point = tuple[StrictFloat, StrictFloat]
 NonNegFloat = Annotated[StrictFloat, Field(ge=0)]
 
 
 class RunRecordError(ValueError):
-    """A run-record file (or its jammer posterior) that does not satisfy schema 1.
+    """A run-record file (or its jammer posterior) that does not satisfy its schema.
 
     Attributes
     ----------
@@ -60,7 +75,7 @@ def _validation_problems(exc: ValidationError, prefix: str = "") -> list[str]:
             problems.append(prefix + msg.removeprefix("Value error, "))
             continue
         if err["type"] == "extra_forbidden":
-            msg = "unknown key (not part of run-record schema 1)"
+            msg = "unknown key (not part of run-record schemas 1 and 2)"
         elif err["type"] == "missing":
             msg = "missing required field"
         path = prefix + path if path != "<root>" else (prefix.rstrip(".") or path)
@@ -88,16 +103,53 @@ class Detection(_Record):
     position: Point
 
 
+class TargetEvent(_Record):
+    """One event of a knowledge entry: the start, or a target that appears or vanishes."""
+
+    kind: Literal[EVENT_KINDS]
+    target: Annotated[StrictInt, Field(ge=0)] | None = None
+
+    @model_validator(mode="after")
+    def _target_named(self) -> TargetEvent:
+        if (self.kind == "start") != (self.target is None):
+            raise ValueError(
+                f"target: expected {'none' if self.kind == 'start' else 'a target index'} "
+                f"for a {self.kind!r} event, got {self.target!r}"
+            )
+        return self
+
+
+class KnowledgeEntry(_Record):
+    """What a policy knew at one (re-)plan (schema 2; target indices are 0-based)."""
+
+    step: Annotated[StrictInt, Field(ge=0)]
+    events: Annotated[list[TargetEvent], Field(min_length=1)]
+    position: Point
+    live: list[Annotated[StrictInt, Field(ge=0)]]
+    plan: list[Annotated[StrictInt, Field(ge=0)]]
+
+    @model_validator(mode="after")
+    def _plan_of_live(self) -> KnowledgeEntry:
+        if len(set(self.plan)) != len(self.plan):
+            raise ValueError(f"plan: expected each target once, got {self.plan}")
+        if not set(self.plan) <= set(self.live):
+            raise ValueError(
+                f"plan: expected targets among the live ones {self.live}, got {self.plan}"
+            )
+        return self
+
+
 class RunRecord(_Record):
-    """One flown mission (schema 1).
+    """One flown mission (schema 1, or 2 with a knowledge log or vanished targets).
 
     ``trajectory`` holds a point every ``step_m`` with start and end included;
     ``sinr_db`` (measured) and ``jammed`` (true, any jammer's gate) have one
     entry per trajectory point. Optional fields beyond the schema-1 core carry
-    defaults, so older readers keep working.
+    defaults, so older readers keep working. ``schema`` defaults to the
+    lowest version that holds the record's content (see the module notes).
     """
 
-    schema_: StrictInt = Field(RUN_SCHEMA_VERSION, alias="schema")
+    schema_: StrictInt | None = Field(None, alias="schema")
     policy: Annotated[str, Field(min_length=1)]
     scenario: str
     seed: Annotated[StrictInt, Field(ge=0)]
@@ -118,13 +170,26 @@ class RunRecord(_Record):
     dropped_observations: Annotated[StrictInt, Field(ge=0)] = 0
     versions: dict[str, str] = {}
     extra: dict[str, Any] = {}
+    # schema 2
+    knowledge: list[KnowledgeEntry] = []
+    vanished: list[Annotated[StrictInt, Field(ge=0)]] = []
+    unreachable: list[Annotated[StrictInt, Field(ge=0)]] = []
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, populate_by_name=True)
 
     def model_post_init(self, __context: Any) -> None:
-        """Check the schema version and the per-point list lengths."""
-        if self.schema_ != RUN_SCHEMA_VERSION:
-            raise ValueError(f"schema: expected {RUN_SCHEMA_VERSION}, got {self.schema_}")
+        """Check the schema version, the per-point list lengths and the target outcomes."""
+        needed = 2 if any(getattr(self, name) for name in SCHEMA2_FIELDS) else 1
+        if self.schema_ is None:
+            self.schema_ = needed
+        if self.schema_ not in RUN_SCHEMAS:
+            raise ValueError(f"schema: expected one of {list(RUN_SCHEMAS)}, got {self.schema_}")
+        if self.schema_ < needed:
+            used = [name for name in SCHEMA2_FIELDS if getattr(self, name)]
+            raise ValueError(
+                f"schema: {', '.join(used)} need schema 2, got schema {self.schema_}"
+            )
+        self._check_targets()
         n = len(self.trajectory)
         for name in ("sinr_db", "jammed"):
             if len(getattr(self, name)) != n:
@@ -133,9 +198,35 @@ class RunRecord(_Record):
                     f"got {len(getattr(self, name))}"
                 )
 
+    def _check_targets(self) -> None:
+        if not set(self.unreachable) <= set(self.vanished):
+            raise ValueError(
+                f"unreachable: expected a subset of vanished {self.vanished}, "
+                f"got {self.unreachable}"
+            )
+        for name in ("vanished", "missed"):
+            both = sorted(set(getattr(self, name)) & set(self.visited))
+            if both:
+                raise ValueError(f"{name}: targets {both} are also in visited")
+        if set(self.vanished) & set(self.missed):
+            raise ValueError(
+                f"missed: a vanished target is not a miss, got {sorted(set(self.missed))} "
+                f"with vanished {self.vanished}"
+            )
+        steps = [entry.step for entry in self.knowledge]
+        if steps and (steps[0] != 0 or any(b <= a for a, b in zip(steps, steps[1:]))):
+            raise ValueError(
+                f"knowledge: expected steps increasing from 0, got {steps}"
+            )
+
     def to_dict(self) -> dict[str, Any]:
-        """Return the record as a JSON-compatible dict (with ``schema``)."""
-        return self.model_dump(mode="json", by_alias=True)
+        """Return the record as a JSON-compatible dict (with ``schema``).
+
+        A schema-1 record leaves out the schema-2 fields (all empty), so its
+        document is exactly what schema-1 readers expect.
+        """
+        exclude = set(SCHEMA2_FIELDS) if self.schema_ == 1 else None
+        return self.model_dump(mode="json", by_alias=True, exclude=exclude)
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the record as JSON, atomically."""
@@ -151,7 +242,8 @@ class RunRecord(_Record):
         ------
         RunRecordError
             If the file is missing, unreadable, not UTF-8, not JSON or breaks
-            schema 1; the message lists every problem with its field path.
+            its schema (1 or 2); the message lists every problem with its
+            field path.
         """
         path = Path(path)
         source = str(path)
@@ -310,6 +402,7 @@ def record_from_env(
     detections: list[dict] | None = None,
     dropped_observations: int = 0,
     extra: dict[str, Any] | None = None,
+    knowledge: list[dict] | None = None,
 ) -> RunRecord:
     """Build a run record from a finished :class:`~gdbn.datasets.env.UavJammingEnv` episode.
 
@@ -323,9 +416,24 @@ def record_from_env(
         Measured SINR, one per trajectory point (``None`` for a dropped sample).
     wall_time_s : float
         Wall-clock time the policy took.
+    knowledge : list of dict, optional
+        The policy's knowledge log (schema 2), e.g. the expert's
+        ``[entry.to_dict() for entry in demonstration.knowledge]``.
+
+    Notes
+    -----
+    On a mission with target events, the targets that vanished unvisited go
+    to ``vanished`` (and, if they appeared too late to reach, to
+    ``unreachable``: :func:`~gdbn.datasets.expert.knowledge.target_outcomes`),
+    not to ``missed``; that makes the record schema 2.
     """
     base = env.unwrapped
     metrics = base.run_metrics()
+    vanished, unreachable = (), ()
+    if has_target_events(base.scenario):
+        vanished, unreachable = target_outcomes(
+            base.scenario, base.trajectory, metrics["visited"]
+        )
     traj = [(float(x), float(y)) for x, y in base.trajectory]
     jammed = [bool(j) for j in base.jammed_history]
     return RunRecord(
@@ -344,8 +452,11 @@ def record_from_env(
         detections=detections or [],
         wall_time_s=float(wall_time_s),
         complete=bool(metrics["complete"]),
-        missed=[int(i) for i in metrics["missed"]],
+        missed=[int(i) for i in metrics["missed"] if i not in vanished],
         dropped_observations=int(dropped_observations),
         versions=library_versions(),
         extra=extra or {},
+        knowledge=knowledge or [],
+        vanished=list(vanished),
+        unreachable=list(unreachable),
     )

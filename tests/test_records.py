@@ -6,7 +6,7 @@ from pydantic import ValidationError
 
 from gdbn.datasets.env import UavJammingEnv
 from gdbn.datasets.generator import random_scenario
-from gdbn.inference.records import RunRecord, record_from_env
+from gdbn.inference.records import RunRecord, RunRecordError, record_from_env
 
 
 def fly_straight(scenario):
@@ -47,6 +47,73 @@ def test_record_rejects_inconsistent_fields():
     with pytest.raises(ValidationError, match="total_interference_w"):
         RunRecord(**{**base, "total_interference_w": -1.0})
     with pytest.raises(ValidationError, match="schema"):
-        RunRecord(**{**base, "schema": 2})
+        RunRecord(**{**base, "schema": 3})  # schema 2 (knowledge logs) is now read too
+    with pytest.raises(ValidationError, match="schema"):
+        RunRecord(**{**base, "schema": 0})
     with pytest.raises(ValidationError, match="bogus"):
         RunRecord(**{**base, "bogus": 1})
+
+
+KNOWLEDGE = [
+    {"step": 0, "events": [{"kind": "start"}], "position": [0.0, 0.0], "live": [0], "plan": [0]},
+    {"step": 5, "events": [{"kind": "appear", "target": 1}], "position": [5.0, 0.0],
+     "live": [0, 1], "plan": [1, 0]},
+]
+
+
+def _base(**over):
+    base = dict(policy="p", scenario="s", seed=0, visited=[0], trajectory=[(0.0, 0.0)],
+                sinr_db=[1.0], jammed=[False], total_interference_w=0.0, jammed_steps=0,
+                path_length_m=0.0, completion_time_s=0.0, wall_time_s=0.0)
+    return {**base, **over}
+
+
+def test_schema2_fields_make_a_schema2_record_and_round_trip(tmp_path):
+    rec = RunRecord(**_base(knowledge=KNOWLEDGE, vanished=[2], unreachable=[2]))
+    assert rec.schema_ == 2
+    path = rec.save(tmp_path / "run.json")
+    data = json.loads(path.read_text())
+    assert data["schema"] == 2 and data["knowledge"][1]["plan"] == [1, 0]
+    assert data["knowledge"][0]["events"] == [{"kind": "start", "target": None}]
+    assert RunRecord.load(path) == rec
+    # without them the record is schema 1 and its document has none of their keys
+    plain = RunRecord(**_base())
+    assert plain.schema_ == 1 and not {"knowledge", "vanished", "unreachable"} & set(
+        plain.to_dict())
+
+
+def test_an_older_schema1_document_still_loads(tmp_path):
+    doc = {**_base(), "schema": 1, "missed": [], "extra": {"order": [0, 1]}}
+    (tmp_path / "old.json").write_text(json.dumps(doc))
+    rec = RunRecord.load(tmp_path / "old.json")
+    assert rec.schema_ == 1 and rec.knowledge == [] and rec.vanished == []
+
+
+@pytest.mark.parametrize(
+    ("over", "match"),
+    [
+        ({"schema": 1, "knowledge": KNOWLEDGE}, "knowledge need schema 2, got schema 1"),
+        ({"vanished": [1], "unreachable": [2]}, "unreachable: expected a subset of vanished"),
+        ({"vanished": [0]}, r"vanished: targets \[0\] are also in visited"),
+        ({"vanished": [3], "missed": [3]}, "missed: a vanished target is not a miss"),
+        ({"knowledge": KNOWLEDGE[::-1]}, "knowledge: expected steps increasing from 0"),
+        ({"knowledge": [{**KNOWLEDGE[0], "plan": [4]}]}, "plan: expected targets among the live"),
+        ({"knowledge": [{**KNOWLEDGE[0], "plan": [0, 0]}]}, "plan: expected each target once"),
+        ({"knowledge": [{**KNOWLEDGE[0], "events": [{"kind": "start", "target": 1}]}]},
+         "target: expected none for a 'start' event, got 1"),
+        ({"knowledge": [{**KNOWLEDGE[0], "events": [{"kind": "appear"}]}]},
+         "target: expected a target index for a 'appear' event"),
+        ({"knowledge": [{**KNOWLEDGE[0], "events": [{"kind": "explode", "target": 1}]}]},
+         "kind"),
+    ],
+)
+def test_schema2_fields_are_checked(over, match):
+    with pytest.raises(ValidationError, match=match):
+        RunRecord(**_base(**over))
+
+
+def test_a_bad_knowledge_log_in_a_file_names_its_field(tmp_path):
+    doc = {**_base(), "schema": 2, "knowledge": [{**KNOWLEDGE[0], "step": -1}]}
+    (tmp_path / "bad.json").write_text(json.dumps(doc))
+    with pytest.raises(RunRecordError, match=r"knowledge\[0\]\.step"):
+        RunRecord.load(tmp_path / "bad.json")
