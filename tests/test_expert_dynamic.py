@@ -211,3 +211,43 @@ def test_bad_inputs_raise_clear_errors():
         open_tour((np.nan, 0.0), (0.0, 0.0), np.ones((2, 2)))
     with pytest.raises(TypeError, match="scenario: expected a Scenario, got dict"):
         fly_expert(s.to_dict())
+
+
+def _dynamic_world(**targets):
+    from gdbn.datasets.world import PAPER_WORLD, parse_world
+
+    data = PAPER_WORLD.to_dict()
+    data["targets"].update({"count": 6, "appear_fraction": 0.3, **targets})
+    return parse_world(data)
+
+
+def test_dynamic_demonstrations_keep_the_leg_convention_and_go_into_datasets(tmp_path):
+    import pyarrow.parquet as pq
+
+    from gdbn.datasets.expert import expert_demonstrations
+    from gdbn.datasets.generate import generate
+    from gdbn.datasets.generator import scenario_from_world
+
+    world = _dynamic_world()
+    for seed in (1, 2, 3):
+        s = scenario_from_world(world, None, None, seed)
+        nodes = np.array([s.start] + [t.position for t in s.targets])
+        for demo in expert_demonstrations(s):
+            order, n, step = demo.order, len(demo.order), s.uav.step_m
+            assert order[0] == 0 and np.all(np.diff(demo.leg) >= 0) and demo.leg[-1] == n - 1
+            assert len(demo.waypoints) == len(demo.leg_evasive) == len(demo.leg_jammers) == n
+            # leg k runs from node order[k] to node order[k + 1] (the datasets' leg frames)
+            for k, wp in enumerate(demo.waypoints):
+                np.testing.assert_allclose(wp[0], nodes[order[k]], atol=step + 1e-9)
+                np.testing.assert_allclose(wp[-1], nodes[order[(k + 1) % n]], atol=step + 1e-9)
+            assert demo.leg_evasive[demo.leg[demo.leg_jammer >= 0]].all()
+            assert sorted(set(order[order > 0] - 1)) == sorted(range(len(s.targets)))
+            # the polyline length and the flown steps agree (arcs resampled every 1 m)
+            chords = np.hypot(*np.diff(demo.path_xy, axis=0).T).sum()
+            assert chords == pytest.approx(demo.length_m, rel=1e-4)
+            assert np.all(np.hypot(*np.diff(demo.path_xy, axis=0).T) <= step + 1e-9)
+    report = generate(tmp_path / "ds", missions=2, seed=4, world=world, workers=1,
+                      progress=False)
+    assert report.written == 1
+    steps = pq.read_table(tmp_path / "ds" / "steps" / "part-00000.parquet")
+    assert steps.num_rows > 0 and np.isfinite(steps.column("x").to_numpy()).all()

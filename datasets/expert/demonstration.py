@@ -86,9 +86,11 @@ class Demonstration:
     Notes
     -----
     On a mission with target events (:mod:`gdbn.datasets.expert.replan`),
-    ``order`` lists the targets in visit order, ``leg`` indexes
-    ``waypoints`` (one per flown piece: a leg, a leg cut short by an event,
-    a hover at home) and ``target_at`` marks where each target was visited.
+    ``order`` is the node sequence flown (it passes home, 0, if the UAV
+    returned before a target appeared); leg k still runs from ``order[k]``
+    to ``order[(k + 1) % len(order)]``, along the polyline its re-plans bent
+    (``waypoints[k]``, a hover at home included), and ``target_at`` marks
+    where each target was visited (the environment's rule).
 
     References
     ----------

@@ -96,15 +96,21 @@ def open_tour(position_xy, home_xy, targets_xy) -> np.ndarray:
     return np.asarray(seq, dtype=np.int64) - 3
 
 
-def _polyline_prefix(poly: np.ndarray, s: float, point: np.ndarray) -> np.ndarray:
-    """Return the vertices of ``poly`` before arc length ``s``, then ``point`` (flown part)."""
-    seg = np.hypot(*np.diff(poly, axis=0).T)
-    cum = np.concatenate([[0.0], np.cumsum(seg)])
-    return np.vstack([poly[cum < s], point[None]])
+def _polyline_between(poly: np.ndarray, s0: float, s1: float, p0, p1) -> np.ndarray:
+    """Return the part of ``poly`` between arc lengths ``s0`` and ``s1`` (points ``p0``, ``p1``)."""
+    cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(poly, axis=0).T))])
+    inner = poly[(cum > s0) & (cum < s1)]
+    return np.vstack([np.asarray(p0)[None], inner, np.asarray(p1)[None]])
 
 
 class _DynamicFlight:
-    """One dynamic demonstration, flown step by step (see the module docstring)."""
+    """One dynamic demonstration, flown step by step (see the module docstring).
+
+    Legs follow the static demonstration's convention: leg k runs from node
+    ``order[k]`` to node ``order[k + 1]`` (the last one home), whatever
+    re-plans bent it on the way; a hover at home belongs to the leg that
+    then leaves home. Each leg is assembled from the pieces flown.
+    """
 
     def __init__(self, planner, hypothesis: int):
         self.planner, self.h = planner, hypothesis
@@ -119,7 +125,8 @@ class _DynamicFlight:
         self.visit_order: list[int] = []
         self.t, self.pos = 0, self.home.copy()
         self.points, self.leg_of, self.jam_of, self.target_at = [self.home.copy()], [0], [-1], [-1]
-        self.legs: list[_Leg] = []
+        self.order = [0]
+        self.pieces: list[list[_Leg]] = [[]]  # per leg, the pieces flown
         self.knowledge: list[KnowledgeEntry] = []
         self.moving = any(j.velocity_mps != (0.0, 0.0) for j in planner.scenario.jammers)
         self.leg_planner = planner
@@ -130,6 +137,10 @@ class _DynamicFlight:
         t = self.t
         return np.flatnonzero((self.appear <= t) & (t < self.vanish) & ~self.visited)
 
+    def close_leg(self, node: int) -> None:
+        self.order.append(int(node))
+        self.pieces.append([])
+
     def check_visits(self) -> None:
         idx = self.live()
         d = np.hypot(*(self.targets_xy[idx] - self.pos).T)
@@ -138,13 +149,14 @@ class _DynamicFlight:
             self.visit_order.append(int(i))
             if self.target_at[-1] < 0:
                 self.target_at[-1] = int(i)
+            self.close_leg(int(i) + 1)
 
-    def advance(self, point: np.ndarray, leg: int, jammer: int) -> list[tuple[str, int]]:
+    def advance(self, point: np.ndarray, jammer: int) -> list[tuple[str, int]]:
         """Move to the next step's point; return the target events of that step."""
         self.t += 1
         self.pos = np.asarray(point, dtype=np.float64).copy()
         self.points.append(self.pos.copy())
-        self.leg_of.append(leg)
+        self.leg_of.append(len(self.order) - 1)  # an arrival point belongs to its leg
         self.jam_of.append(jammer)
         self.target_at.append(-1)
         t = self.t
@@ -182,23 +194,29 @@ class _DynamicFlight:
             cand = np.array(leg.jammers)
             d = np.hypot(*(pts[:, None, :] - lp.field.jammer_xy[cand]).transpose(2, 0, 1))
             jam = cand[np.argmin(d, axis=1)]
-        k = len(self.legs)
+        total = _polyline_length(leg.poly)
+        s0, p0 = 0.0, a  # the part of this piece not yet given to a leg starts here
         for n, point in enumerate(pts):
-            events = self.advance(point, k, int(jam[n]))
+            s = total if n == len(pts) - 1 else (n + 1) * self.step_m
+            n_legs = len(self.order)
+            events = self.advance(point, int(jam[n]))
+            if len(self.order) > n_legs or events or n == len(pts) - 1:
+                piece = leg._replace(poly=_polyline_between(leg.poly, s0, s, p0, self.pos))
+                self.pieces[n_legs - 1].append(piece)
+                s0, p0 = s, self.pos.copy()
             if events:
-                flown = _polyline_prefix(leg.poly, (n + 1) * self.step_m, self.pos)
-                self.legs.append(leg._replace(poly=flown))
                 return events
-        self.legs.append(leg)
         return []
 
     def hold(self) -> list[tuple[str, int]]:
         """Hover at home until the next appearance (the mission is not over yet)."""
+        last = self.pieces[-1][-1] if self.pieces[-1] else None
+        if last is not None and len(last.poly) > 1:
+            self.close_leg(0)  # the leg home ends here; the hover starts the next one
         nxt = next(a for a in self.appear_steps if a > self.t)
-        k = len(self.legs)
-        self.legs.append(_Leg(self.pos[None].copy(), False, ()))
+        self.pieces[-1].append(_Leg(self.pos[None].copy(), False, ()))
         while True:
-            events = self.advance(self.pos, k, -1)
+            events = self.advance(self.pos, -1)
             if events or self.t >= nxt:
                 return events
 
@@ -220,18 +238,33 @@ class _DynamicFlight:
             if events:
                 queue = self.plan(events)
 
+    def legs(self) -> list[_Leg]:
+        """Assemble each leg's waypoints, evasion flag and jammers from its pieces."""
+        legs = []
+        for k, pieces in enumerate(self.pieces):
+            if not pieces:  # two targets visited at one step: a leg of no points
+                node = self.order[k]
+                xy = self.home if node == 0 else self.targets_xy[node - 1]
+                legs.append(_Leg(xy[None].copy(), False, ()))
+                continue
+            polys = [pieces[0].poly] + [pc.poly[1:] for pc in pieces[1:]]
+            jammers = sorted({j for pc in pieces for j in pc.jammers})
+            legs.append(_Leg(np.vstack(polys), any(pc.evasive for pc in pieces), tuple(jammers)))
+        return legs
+
     def demonstration(self) -> Demonstration:
         p, h = self.planner, self.h
         path = np.array(self.points)
         trace = p._channel(h).evaluate(path)
         sinr_db = trace.sinr_db.numpy().astype(np.float64)
         felt = trace.effective_interference_w.numpy().astype(np.float64)
-        length = float(sum(_polyline_length(lg.poly) for lg in self.legs))
+        length = float(sum(_polyline_length(pc.poly) for ps in self.pieces for pc in ps))
         total = float(felt.sum())
         vanished, unreachable = target_outcomes(p.scenario, path, self.visit_order)
+        legs = self.legs()
         return Demonstration(
             hypothesis=h,
-            order=np.array([0] + [i + 1 for i in self.visit_order], dtype=np.int64),
+            order=np.array(self.order, dtype=np.int64),
             tour=p.tour(h),
             path_xy=path,
             leg=np.array(self.leg_of, dtype=np.int64),
@@ -240,9 +273,9 @@ class _DynamicFlight:
             feasible=bool(np.all(sinr_db >= p.scenario.channel.sinr_min_db)),
             sinr_db=sinr_db,
             interference_w=felt,
-            waypoints=tuple(lg.poly for lg in self.legs),
-            leg_evasive=np.array([lg.evasive for lg in self.legs], dtype=bool),
-            leg_jammers=tuple(lg.jammers for lg in self.legs),
+            waypoints=tuple(lg.poly for lg in legs),
+            leg_evasive=np.array([lg.evasive for lg in legs], dtype=bool),
+            leg_jammers=tuple(lg.jammers for lg in legs),
             length_m=length,
             total_interference_w=total,
             objective=p.lambda_distance * length + p.lambda_interference * total,
@@ -266,10 +299,11 @@ def dynamic_demonstration(planner, hypothesis: int) -> Demonstration:
     Returns
     -------
     Demonstration
-        ``order`` lists the targets in the order they were visited (node ids,
-        0 first); ``leg`` indexes ``waypoints``, one per flown piece (a leg
-        cut short by an event, a leg to a target or home, a hover at home);
-        ``knowledge`` is the log of (re-)plans.
+        As the static one: leg k runs from node ``order[k]`` to node
+        ``order[(k + 1) % len(order)]`` (``order`` may pass home, 0, when the
+        UAV returned before a target appeared; a hover belongs to the leg
+        that then leaves home); ``waypoints`` are each leg's flown polyline,
+        re-plans included; ``knowledge`` is the log of (re-)plans.
 
     References
     ----------
