@@ -35,7 +35,6 @@ from pydantic import (
     model_validator,
 )
 
-from gdbn.datasets.expert.knowledge import EVENT_KINDS, has_target_events, target_outcomes
 from gdbn.datasets.scenario import _loc_to_path, _short, atomic_write_text
 
 #: The newest run-record schema; :data:`RUN_SCHEMAS` lists every one this module reads.
@@ -43,6 +42,9 @@ RUN_SCHEMA_VERSION = 2
 RUN_SCHEMAS = (1, 2)
 #: The fields schema 2 adds; a record holding none of them is written as schema 1.
 SCHEMA2_FIELDS = ("knowledge", "vanished", "unreachable")
+# gdbn.datasets.expert.knowledge.EVENT_KINDS (a test checks they agree); spelt
+# out so that reading a record never imports the expert (scipy and all).
+EventKind = Literal["start", "appear", "vanish"]
 
 Point = tuple[StrictFloat, StrictFloat]
 NonNegFloat = Annotated[StrictFloat, Field(ge=0)]
@@ -106,7 +108,7 @@ class Detection(_Record):
 class TargetEvent(_Record):
     """One event of a knowledge entry: the start, or a target that appears or vanishes."""
 
-    kind: Literal[EVENT_KINDS]
+    kind: EventKind
     target: Annotated[StrictInt, Field(ge=0)] | None = None
 
     @model_validator(mode="after")
@@ -427,6 +429,8 @@ def record_from_env(
     ``unreachable``: :func:`~gdbn.datasets.expert.knowledge.target_outcomes`),
     not to ``missed``; that makes the record schema 2.
     """
+    from gdbn.datasets.expert.knowledge import has_target_events, target_outcomes
+
     base = env.unwrapped
     metrics = base.run_metrics()
     vanished, unreachable = (), ()

@@ -117,3 +117,18 @@ def test_a_bad_knowledge_log_in_a_file_names_its_field(tmp_path):
     (tmp_path / "bad.json").write_text(json.dumps(doc))
     with pytest.raises(RunRecordError, match=r"knowledge\[0\]\.step"):
         RunRecord.load(tmp_path / "bad.json")
+
+
+def test_event_kinds_agree_with_the_experts_and_reading_needs_no_expert():
+    import subprocess
+    import sys
+    from typing import get_args
+
+    from gdbn.datasets.expert.knowledge import EVENT_KINDS
+    from gdbn.inference.records import EventKind
+
+    assert get_args(EventKind) == EVENT_KINDS
+    code = ("import sys, gdbn.inference.records\n"
+            "print('gdbn.datasets.expert' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["False"]

@@ -14,7 +14,12 @@ datasets D0 and D1, in files named by responsibility:
   and (6) the planner evaluates;
 - :mod:`~gdbn.datasets.expert.polyline`: resampling every ``step_m`` metres;
 - :mod:`~gdbn.datasets.expert.demonstration`: the :class:`Demonstration`
-  record.
+  record;
+- :mod:`~gdbn.datasets.expert.replan`: the expert of dynamic missions,
+  which solves problem (5) again whenever a target appears or vanishes;
+- :mod:`~gdbn.datasets.expert.knowledge`: what it knew when
+  (:class:`KnowledgeEntry`) and the targets that vanished or appeared too
+  late to reach.
 
 Every public name imports from ``gdbn.datasets.expert`` as it always did.
 """
@@ -23,6 +28,7 @@ from __future__ import annotations
 
 from gdbn.datasets.expert.demonstration import Demonstration
 from gdbn.datasets.expert.grid import GridPlanner
+from gdbn.datasets.expert.knowledge import KnowledgeEntry
 from gdbn.datasets.expert.planner import ExpertPlanner, expert_demonstrations
 from gdbn.datasets.expert.polyline import resample_polyline
 from gdbn.datasets.expert.tangent import shortest_tangent_path, tangent_graph
@@ -31,6 +37,7 @@ __all__ = [
     "Demonstration",
     "ExpertPlanner",
     "GridPlanner",
+    "KnowledgeEntry",
     "expert_demonstrations",
     "resample_polyline",
     "shortest_tangent_path",
