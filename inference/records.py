@@ -147,11 +147,13 @@ class RunRecord(_Record):
     ``trajectory`` holds a point every ``step_m`` with start and end included;
     ``sinr_db`` (measured) and ``jammed`` (true, any jammer's gate) have one
     entry per trajectory point. Optional fields beyond the schema-1 core carry
-    defaults, so older readers keep working. ``schema`` defaults to the
-    lowest version that holds the record's content (see the module notes).
+    defaults, so older readers keep working. ``schema`` is the lowest
+    version that holds the record's content (the default; see the module
+    notes): 2 exactly when ``knowledge``, ``vanished`` or ``unreachable`` is
+    not empty.
     """
 
-    schema_: StrictInt | None = Field(None, alias="schema")
+    schema_: StrictInt = Field(RUN_SCHEMA_VERSION, alias="schema")
     policy: Annotated[str, Field(min_length=1)]
     scenario: str
     seed: Annotated[StrictInt, Field(ge=0)]
@@ -179,17 +181,26 @@ class RunRecord(_Record):
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, populate_by_name=True)
 
+    @model_validator(mode="before")
+    @classmethod
+    def _lowest_schema(cls, data: Any) -> Any:
+        # no "schema" given: the lowest schema that holds the content
+        if isinstance(data, dict) and "schema" not in data and "schema_" not in data:
+            data = {**data, "schema": 2 if any(data.get(n) for n in SCHEMA2_FIELDS) else 1}
+        return data
+
     def model_post_init(self, __context: Any) -> None:
         """Check the schema version, the per-point list lengths and the target outcomes."""
-        needed = 2 if any(getattr(self, name) for name in SCHEMA2_FIELDS) else 1
-        if self.schema_ is None:
-            self.schema_ = needed
         if self.schema_ not in RUN_SCHEMAS:
             raise ValueError(f"schema: expected one of {list(RUN_SCHEMAS)}, got {self.schema_}")
-        if self.schema_ < needed:
-            used = [name for name in SCHEMA2_FIELDS if getattr(self, name)]
+        used = [name for name in SCHEMA2_FIELDS if getattr(self, name)]
+        if self.schema_ == 1 and used:
+            raise ValueError(f"schema: {', '.join(used)} need schema 2, got schema 1")
+        if self.schema_ == 2 and not used:
+            # one document, one version: a record schema-1 readers can read is schema 1
             raise ValueError(
-                f"schema: {', '.join(used)} need schema 2, got schema {self.schema_}"
+                "schema: expected 1 for a record without knowledge, vanished or unreachable "
+                "targets, got 2"
             )
         self._check_targets()
         n = len(self.trajectory)

@@ -47,9 +47,9 @@ def test_record_rejects_inconsistent_fields():
     with pytest.raises(ValidationError, match="total_interference_w"):
         RunRecord(**{**base, "total_interference_w": -1.0})
     with pytest.raises(ValidationError, match="schema"):
-        RunRecord(**{**base, "schema": 3})  # schema 2 (knowledge logs) is now read too
+        RunRecord(**{**base, "schema": 2})  # schema 2 only with its fields (below)
     with pytest.raises(ValidationError, match="schema"):
-        RunRecord(**{**base, "schema": 0})
+        RunRecord(**{**base, "schema": 3})
     with pytest.raises(ValidationError, match="bogus"):
         RunRecord(**{**base, "bogus": 1})
 
@@ -93,6 +93,8 @@ def test_an_older_schema1_document_still_loads(tmp_path):
     ("over", "match"),
     [
         ({"schema": 1, "knowledge": KNOWLEDGE}, "knowledge need schema 2, got schema 1"),
+        ({"schema": 2}, "schema: expected 1 for a record without knowledge"),
+        ({"schema": None}, "schema"),
         ({"vanished": [1], "unreachable": [2]}, "unreachable: expected a subset of vanished"),
         ({"vanished": [0]}, r"vanished: targets \[0\] are also in visited"),
         ({"vanished": [3], "missed": [3]}, "missed: a vanished target is not a miss"),
