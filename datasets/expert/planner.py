@@ -489,7 +489,9 @@ class ExpertPlanner:
         Under H0 the H0 tour is flown with straight legs in the jammer-free
         (nominal) world, so its SINR is the nominal one and its interference
         zero; under H1 the same order is flown with evasive legs
-        (:meth:`evasive_leg`) in the true, jammed world.
+        (:meth:`evasive_leg`) in the true, jammed world. On a mission whose
+        targets appear or vanish (and ``replan``), problem (5) is solved
+        again at every such event (:func:`~gdbn.datasets.expert.replan.dynamic_demonstration`).
 
         Returns
         -------
