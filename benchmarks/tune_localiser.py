@@ -70,7 +70,7 @@ def replay(world, scenario, record, override: dict) -> dict:
     from gdbn.inference.localisation import JammerLocaliser
     from gdbn.inference.matching import match_flight
 
-    # the agent's priors (inference/agent_flight.py): the motion tokens' types
+    # the agent's priors (Belief.prior, inference/agent/state.py): the motion tokens' types
     tokens = [t for t in world.motion.tokens if t[0] > 0]
     radii = sorted({float(r) for r, _ in tokens}) or [50.0]
     powers = sorted({float(p) for _, p in tokens}) or [0.2, 0.5, 1.0]

@@ -2,11 +2,9 @@
 
 This package owns everything that flies a mission or scores flights:
 
-- the active-inference agent, :mod:`gdbn.inference.agent` (the estimator),
-  with its flight in :mod:`~gdbn.inference.agent_flight` (the loop),
-  :mod:`~gdbn.inference.agent_legs` (leg planning),
-  :mod:`~gdbn.inference.agent_pricing` (the price of detours) and
-  :mod:`~gdbn.inference.agent_geometry`;
+- the active-inference agent, the subpackage :mod:`gdbn.inference.agent`
+  (the estimator, its online loop ``step`` and the flight's typed records,
+  the belief, planning, legs, pricing and information modules);
 - jammer localisation and posterior diagnostics
   (:mod:`~gdbn.inference.localisation`, :mod:`~gdbn.inference.diagnostics`);
 - the baselines: :mod:`~gdbn.inference.baselines` (expert, jammer-unaware)

@@ -89,7 +89,7 @@ def test_exit_m_is_recorded_and_none_restores_open_loop_pricing(world):
 
 
 def test_closed_loop_penalty_matches_the_geometry_of_one_known_disk():
-    from gdbn.inference.agent_pricing import _closed_loop_penalty
+    from gdbn.inference.agent.pricing import _closed_loop_penalty
 
     one = (np.zeros((1, 2)), np.ones(1), np.full(1, 50.0))
     paths = np.stack([
@@ -113,7 +113,7 @@ def test_closed_loop_penalty_matches_the_geometry_of_one_known_disk():
 def test_closed_loop_exposure_equals_path_risk():
     import torch
 
-    from gdbn.inference.agent_pricing import _closed_loop_penalty
+    from gdbn.inference.agent.pricing import _closed_loop_penalty
     from gdbn.models.motion import path_risk
 
     rng = np.random.default_rng(7)
@@ -131,8 +131,8 @@ def test_closed_loop_exposure_equals_path_risk():
 
 def test_an_arc_posterior_is_skimmed_closed_loop_and_cleared_open_loop():
     """After one boundary crossing the jammer sits on an arc: clearing it all is a wide detour."""
-    from gdbn.inference.agent_geometry import _arc_path
-    from gdbn.inference.agent_pricing import _closed_loop_penalty
+    from gdbn.inference.agent.geometry import _arc_path
+    from gdbn.inference.agent.pricing import _closed_loop_penalty
     from gdbn.models.motion import path_risk
 
     r = 50.0
@@ -164,7 +164,7 @@ def test_coming_back_into_the_disk_one_started_in_is_priced_in_full():
     # the UAV knows it is in that disk, so every metre back inside counts.
     # (Priced as a fresh entry, the retrace-and-return word won at every step
     # and the UAV dithered on the spot inside a disk for hundreds of steps.)
-    from gdbn.inference.agent_pricing import _closed_loop_penalty
+    from gdbn.inference.agent.pricing import _closed_loop_penalty
 
     one = (np.zeros((1, 2)), np.ones(1), np.full(1, 50.0))
     paths = np.stack([

@@ -8,8 +8,8 @@ from scipy.special import softmax
 
 from gdbn.datasets.generate import generate_dataset
 from gdbn.datasets.generator import random_scenario
-from gdbn.inference.agent import ActiveInferenceAgent
-from gdbn.inference.agent_information import _Information, expected_information_gain, probe_paths
+from gdbn.inference.agent import ActiveInferenceAgent, information
+from gdbn.inference.agent.information import expected_information_gain, probe_paths
 from gdbn.models.world import WorldModel
 
 
@@ -94,8 +94,8 @@ def test_zero_weight_never_calls_the_information_code(world, monkeypatch):
     def boom(*args, **kwargs):
         raise AssertionError("information code called at epistemic_weight 0")
 
-    monkeypatch.setattr(_Information, "_probes", boom)
-    monkeypatch.setattr(_Information, "_information", boom)
+    monkeypatch.setattr(information, "probes", boom)
+    monkeypatch.setattr(information, "information", boom)
     zero = ActiveInferenceAgent(world, n_particles=300, seed=0, epistemic_weight=0.0).fly(s)
     assert zero.extra["agent"]["epistemic_weight"] == 0.0
     assert zero.jammed_steps > 0  # the mission meets its jammers: the planner ran on threats

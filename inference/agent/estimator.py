@@ -24,7 +24,7 @@ One loop ties the paper's four stages together:
    jammer estimate near them fly the nominal word (straight). The cost is an
    expected free energy: that risk minus ``epistemic_weight`` times the
    expected information the path's jammed/clear observations bring about
-   the posteriors (:mod:`gdbn.inference.agent_information`, which also adds
+   the posteriors (:mod:`gdbn.inference.agent.information`, which also adds
    skims and aimed touches of the estimated disks to the candidates).
 
 The agent never reads the scenario's jammers: it builds its own view of the
@@ -32,9 +32,11 @@ world from the scenario with the jammer list removed.
 
 The agent is a scikit-learn estimator (``get_params`` / ``set_params`` /
 :func:`sklearn.base.clone`); its settings are checked when it flies. The
-flight itself lives in :mod:`gdbn.inference.agent_flight` (the loop),
-:mod:`gdbn.inference.agent_legs` (leg planning) and
-:mod:`gdbn.inference.agent_pricing` (the price of detours).
+flight itself is :func:`gdbn.inference.agent.loop.step` over the records of
+:mod:`gdbn.inference.agent.state`, by stage: :mod:`~gdbn.inference.agent.belief`
+(detect, localise), :mod:`~gdbn.inference.agent.planning` (eq. 17),
+:mod:`~gdbn.inference.agent.legs` (move), priced by
+:mod:`~gdbn.inference.agent.pricing` and :mod:`~gdbn.inference.agent.information`.
 """
 
 from __future__ import annotations
@@ -44,7 +46,6 @@ import numbers
 import time
 import warnings
 from collections.abc import Iterable
-from dataclasses import dataclass
 from typing import Any
 
 from sklearn.base import BaseEstimator, clone
@@ -52,32 +53,12 @@ from sklearn.utils import check_scalar
 
 from gdbn.datasets.env import UavJammingEnv
 from gdbn.datasets.scenario import Scenario
-from gdbn.inference.agent_flight import _Flight
+from gdbn.inference.agent.belief import jammer_estimates, posterior_dump
+from gdbn.inference.agent.loop import fly_env
+from gdbn.inference.agent.state import Mission, Settings
 from gdbn.inference.records import RunRecord, record_from_env
 
 __all__ = ["ActiveInferenceAgent"]
-
-
-@dataclass(frozen=True)
-class _Settings:
-    """The checked settings one flight reads (sequences as tuples)."""
-
-    world_model: Any
-    n_particles: int
-    n_plan_samples: int
-    plan_rounds: int
-    scales: tuple[float, ...]
-    replan_every: int
-    violation_cost_m: float
-    switch_margin_m: float
-    rescue_after_steps: int
-    rescue_exposure_m: float
-    exit_m: float | None
-    skim_quantiles: tuple[float, ...]
-    inside_mass_min: float | None
-    epistemic_weight: float
-    probe_angle_deg: float
-    seed: int
 
 
 class ActiveInferenceAgent(BaseEstimator):
@@ -160,7 +141,7 @@ class ActiveInferenceAgent(BaseEstimator):
         posterior is worth: each candidate's cost is its risk (eq. 21) minus
         this times its expected information gain (the entropy of the
         jammed/clear pattern it would observe under the weighted particles,
-        :func:`~gdbn.inference.agent_information.expected_information_gain`),
+        :func:`~gdbn.inference.agent.information.expected_information_gain`),
         the expected free energy of the path, and the candidates gain the
         information-seeking probes (skims just outside the estimated disk,
         touches aimed ``probe_angle_deg`` along its boundary from the first
@@ -232,8 +213,19 @@ class ActiveInferenceAgent(BaseEstimator):
         world = params.pop("world_model")
         return type(self)(world, **{k: clone(v, safe=False) for k, v in params.items()})
 
-    def _settings(self) -> _Settings:
-        """Check the settings and return them as the flight reads them."""
+    def flight_settings(self) -> Settings:
+        """Check the settings and return them as a flight reads them.
+
+        Returns
+        -------
+        Settings
+            The frozen record :func:`gdbn.inference.agent.loop.step` takes.
+
+        Raises
+        ------
+        TypeError, ValueError
+            Naming the setting, what was expected and what was given.
+        """
         wm = self.world_model
         if not all(hasattr(wm, part) for part in ("plan", "motion", "signal")):
             raise TypeError(
@@ -256,7 +248,7 @@ class ActiveInferenceAgent(BaseEstimator):
         if not scales:
             raise ValueError("scales: expected at least one lateral scaling; got none")
         skim = _reals(self.skim_quantiles, "skim_quantiles", low=0.0, high=1.0)
-        return _Settings(
+        return Settings(
             world_model=wm, n_particles=self.n_particles, n_plan_samples=self.n_plan_samples,
             plan_rounds=self.plan_rounds, scales=scales, replan_every=self.replan_every,
             violation_cost_m=self.violation_cost_m, switch_margin_m=self.switch_margin_m,
@@ -266,7 +258,7 @@ class ActiveInferenceAgent(BaseEstimator):
             seed=self.seed,
         )
 
-    def _settings_record(self, settings: _Settings) -> dict[str, Any]:
+    def _settings_record(self, settings: Settings) -> dict[str, Any]:
         """Return the settings as recorded in every run record's ``extra["agent"]``."""
         return {
             "seed": settings.seed,
@@ -306,7 +298,7 @@ class ActiveInferenceAgent(BaseEstimator):
             and update history for :func:`~gdbn.inference.diagnostics.to_inference_data`.
         """
         t0 = time.perf_counter()
-        settings = self._settings()
+        settings = self.flight_settings()
         if isinstance(source, Scenario):
             env = UavJammingEnv(source)
             scenario = source
@@ -315,11 +307,13 @@ class ActiveInferenceAgent(BaseEstimator):
             scenario = env.unwrapped.scenario
         known = scenario.model_copy(update={"jammers": []})  # what the UAV may know
         obs, _ = env.reset(seed=int(scenario.seed))
-        run = _Flight(settings, env, known)
-        run.loop(obs)
-        if run.dropped:
+        base = env.unwrapped
+        mission = Mission.from_world(settings.world_model, known, base.start_xy, base.targets_xy)
+        run = fly_env(env, obs, mission, settings)
+        log = run.log
+        if log.dropped:
             warnings.warn(
-                f"sensor dropout: {run.dropped} non-finite SINR observation(s) were skipped "
+                f"sensor dropout: {log.dropped} non-finite SINR observation(s) were skipped "
                 "(counted in the run record's dropped_observations)",
                 RuntimeWarning,
                 stacklevel=2,
@@ -327,28 +321,28 @@ class ActiveInferenceAgent(BaseEstimator):
         # the estimates flush the localiser (the flush may merge trackers):
         # take them first, so that the posterior dump below lists the same
         # trackers in the same order (tracker i is the one of estimate i)
-        estimates = run.jammer_estimates()
+        estimates = jammer_estimates(run.belief)
         extra = {
             "agent": self._settings_record(settings),
-            "order": run.flown_order,
-            "plans": run.n_plans,
-            "candidates_scored": run.candidates_scored,
-            "stalls": run.stalls,
-            "posterior": run.posterior_dump(),
+            "order": run.plan.flown_order,
+            "plans": log.n_plans,
+            "candidates_scored": log.candidates_scored,
+            "stalls": log.stalls,
+            "posterior": posterior_dump(run.belief),
             # the weighted posterior means (the MMSE estimates), beside theta*
             "jammer_posterior_means": [
-                [float(v) for v in e["position_mean"]] for e in run.localiser.estimates()
+                [float(v) for v in e["position_mean"]] for e in run.belief.localiser.estimates()
             ],
-            "abnormality": [None if not math.isfinite(a) else float(a) for a in run.abnormality],
+            "abnormality": [None if not math.isfinite(a) else float(a) for a in log.abnormality],
         }
         return record_from_env(
             env,
             policy="bai",
-            sinr_db=run.sinr_db,
+            sinr_db=log.sinr_db,
             wall_time_s=time.perf_counter() - t0,
             jammer_estimates=estimates,
-            detections=run.detections,
-            dropped_observations=run.dropped,
+            detections=log.detections,
+            dropped_observations=log.dropped,
             extra=extra,
         )
 

@@ -2,7 +2,7 @@
 
 This module owns the information half of the agent's expected free energy
 (docs/design.md, "Active sensing"): a candidate path is
-scored by its risk (eq. 21, :mod:`gdbn.inference.agent_pricing`) minus
+scored by its risk (eq. 21, :mod:`gdbn.inference.agent.pricing`) minus
 ``epistemic_weight`` times the expected information it brings about each
 jammer posterior, and the information-seeking words offered beside the
 motion dictionary's (boundary skims just outside the estimated disk, touches
@@ -22,15 +22,19 @@ state says the same for every particle it keeps clear of.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import torch
 
-from gdbn.inference.agent_geometry import _arc_path, _pad
-from gdbn.inference.agent_pricing import _inside_window
+from gdbn.inference.agent.geometry import _arc_path, _pad
+from gdbn.inference.agent.pricing import _inside_window
+from gdbn.inference.agent.state import Mission, Settings
 from gdbn.models.motion import merge_particle_cells
 
-__all__ = ["expected_information_gain", "probe_paths"]
+__all__ = [
+    "expected_information_gain", "first_contact", "information", "probe_paths", "probes",
+]
 
 
 def expected_information_gain(
@@ -141,45 +145,47 @@ def probe_paths(
     return out
 
 
-class _Information:
-    """Information-seeking probes and the epistemic value of candidates (a :class:`_Flight` part).
+def first_contact(
+    contacts: list[np.ndarray], centre: np.ndarray, radius_m: float
+) -> np.ndarray | None:
+    """Return the first jammed-run start near the boundary of the disk, shape (2,) (None: none)."""
+    for p in contacts:
+        if abs(float(np.hypot(*(p - centre))) - radius_m) <= 0.5 * radius_m:
+            return p
+    return None
 
-    Reads the flight's ``agent`` settings, ``localiser``, ``known`` scenario,
-    ``step_m`` and ``contacts`` (the first jammed position of every jammed run).
+
+def probes(
+    pos: np.ndarray, goal: np.ndarray, threats: list[tuple[int, dict]],
+    contacts: list[np.ndarray], mission: Mission, settings: Settings,
+) -> list[np.ndarray]:
+    """Return every threat's skims and aimed touches (:func:`probe_paths`), inside the area.
+
+    ``contacts`` are the first jammed positions of every jammed run (the
+    belief's); a touch is aimed from the first one near each disk's boundary.
     """
+    area = np.asarray(mission.known.area_m, dtype=np.float64)
+    out = []
+    for _, est in threats:
+        c = np.asarray(est["position"], dtype=np.float64)
+        r = float(est["radius_m"])
+        # one step outside / inside: the nearest observation that tells
+        for path in probe_paths(pos, goal, c, r, first_contact(contacts, c, r),
+                                settings.probe_angle_deg, mission.step_m, mission.step_m):
+            out.append(np.clip(path, 0.0, area))  # held inside the area, as the env holds it
+    return out
 
-    def _first_contact(self, centre: np.ndarray, radius_m: float) -> np.ndarray | None:
-        """Return the first jammed-run start near the boundary of the disk (None: none)."""
-        for p in self.contacts:
-            if abs(float(np.hypot(*(p - centre))) - radius_m) <= 0.5 * radius_m:
-                return p
-        return None
 
-    def _probes(
-        self, pos: np.ndarray, goal: np.ndarray, threats: list[tuple[int, dict]]
-    ) -> list[np.ndarray]:
-        """Return every threat's skims and aimed touches (:func:`probe_paths`), inside the area."""
-        area = np.asarray(self.known.area_m, dtype=np.float64)
-        out = []
-        for _, est in threats:
-            c = np.asarray(est["position"], dtype=np.float64)
-            r = float(est["radius_m"])
-            # one step outside / inside: the nearest observation that tells
-            for path in probe_paths(pos, goal, c, r, self._first_contact(c, r),
-                                    self.agent.probe_angle_deg, self.step_m, self.step_m):
-                out.append(np.clip(path, 0.0, area))  # held inside the area, as the env holds it
-        return out
-
-    def _information(
-        self, candidates: list[np.ndarray], threats: list[tuple[int, dict]]
-    ) -> np.ndarray:
-        """Return the expected information gain (nats) of every candidate, summed over threats."""
-        padded = _pad(candidates).numpy()
-        gain = np.zeros(len(candidates))
-        for k, _ in threats:
-            parts, logw = self.localiser.posterior(k)
-            gain += expected_information_gain(
-                padded, parts["jammer_xy"].numpy(), torch.softmax(logw, 0).numpy(),
-                parts["radius_m"].numpy(), self.step_m,
-            )
-        return gain
+def information(
+    candidates: list[np.ndarray], threats: list[tuple[int, dict]], localiser: Any, step_m: float,
+) -> np.ndarray:
+    """Return the expected information gain (nats) of every candidate, summed over threats, (n,)."""
+    padded = _pad(candidates).numpy()
+    gain = np.zeros(len(candidates))
+    for k, _ in threats:
+        parts, logw = localiser.posterior(k)
+        gain += expected_information_gain(
+            padded, parts["jammer_xy"].numpy(), torch.softmax(logw, 0).numpy(),
+            parts["radius_m"].numpy(), step_m,
+        )
+    return gain

@@ -3,10 +3,9 @@
 This module owns what a detour costs the active-inference agent: the
 closed-loop price of the disks (:func:`_closed_loop_penalty`: a disk entered
 is detected at once and left around the known jammer), the open-loop expected
-exposure (:func:`~gdbn.models.motion.path_risk`), and the
-:class:`_Pricing` part of a flight that applies them to the posterior of
-every threat, with disks grown to agree with jammed samples the posterior
-leaves unexplained (``inside_mass_min``).
+exposure (:func:`~gdbn.models.motion.path_risk`), and :func:`score`, which
+applies them to the posterior of every threat, with disks grown to agree
+with jammed samples the posterior leaves unexplained (``inside_mass_min``).
 """
 
 from __future__ import annotations
@@ -14,125 +13,140 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from gdbn.inference.agent_geometry import _pad, _polyline_length
+from gdbn.inference.agent.geometry import _pad, _polyline_length
+from gdbn.inference.agent.state import Belief, Mission, Settings
 from gdbn.models.motion import merge_particle_cells, path_risk
 
-__all__: list[str] = []
+__all__ = ["score"]
 
 
-class _Pricing:
-    """Expected cost of candidate paths under the jammer posteriors (a :class:`_Flight` part).
+UNEXPLAINED_KEEP = 64  # unexplained jammed samples remembered (inside_mass_min)
 
-    Reads the flight's ``agent`` settings, ``localiser``, ``base`` env,
-    ``step_m``, ``altitude_m``, ``metres_per_watt`` and ``jammed_now``, and
-    keeps the jammed samples the posterior misses in ``_unexplained``.
+
+def score(
+    candidates: list[np.ndarray], threats: list[tuple[int, dict]], belief: Belief,
+    mission: Mission, settings: Settings,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Return the expected cost (m) and expected metres inside the disks of candidates.
+
+    Parameters
+    ----------
+    candidates : list of ndarray of shape (k_i, 2)
+        Candidate paths.
+    threats : list of (int, dict)
+        The trackers near the leg and their estimates.
+    belief, mission, settings
+        The flight's belief (its posteriors; the unexplained jammed samples
+        are updated), mission and settings.
+
+    Returns
+    -------
+    cost, exposure : ndarray of shape (n,)
     """
+    # the words placed from several hypotheses often coincide: price each once
+    first: dict[tuple[int, bytes], int] = {}
+    inv = np.array([first.setdefault((len(c), np.ascontiguousarray(c).tobytes()), len(first))
+                    for c in candidates])
+    if len(first) < len(candidates):
+        uniq = [candidates[i] for i in np.unique(inv, return_index=True)[1]]
+        cost, exposure = score(uniq, threats, belief, mission, settings)
+        return cost[inv], exposure[inv]
+    lengths = np.array([_polyline_length(c) for c in candidates])
+    cost = lengths.copy()
+    exposure = np.zeros(len(candidates))
+    padded = _pad(candidates)
+    grown = _grown_radii(threats, belief, mission, settings)
+    for k, est in threats:
+        parts, logw = belief.localiser.posterior(k)
+        w = torch.softmax(logw, 0)
+        if k in grown:
+            parts = {**parts, "radius_m": grown[k]}
+        watts_per_m = float(est["power_w"]) / (mission.altitude_m**2) / mission.step_m
+        # objective (5) prices the interference; constraint (5d) forbids the
+        # disk itself (the SINR there is below Gamma_min), priced per metre
+        per_m = watts_per_m * mission.metres_per_watt + settings.violation_cost_m
+        if settings.exit_m is None:
+            # open loop: every chord is flown to its end
+            risk = path_risk(padded, parts["jammer_xy"], w, parts["radius_m"])
+            exp_m = risk.exposure_m.numpy()
+            cost = cost + exp_m * per_m
+        else:
+            penalty, exp_m = _closed_loop_penalty(
+                padded.numpy(), lengths, parts["jammer_xy"].numpy(), w.numpy(),
+                parts["radius_m"].numpy(), per_m, settings.exit_m,
+            )
+            cost = cost + penalty
+        exposure = exposure + exp_m
+    return cost, exposure
 
-    UNEXPLAINED_KEEP = 64  # unexplained jammed samples remembered (inside_mass_min)
 
-    def _score(
-        self, candidates: list[np.ndarray], threats: list[tuple[int, dict]]
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Return the expected cost (m) and expected metres inside the disks of candidates."""
-        # the words placed from several hypotheses often coincide: price each once
-        first: dict[tuple[int, bytes], int] = {}
-        inv = np.array([first.setdefault((len(c), np.ascontiguousarray(c).tobytes()), len(first))
-                        for c in candidates])
-        if len(first) < len(candidates):
-            uniq = [candidates[i] for i in np.unique(inv, return_index=True)[1]]
-            cost, exposure = self._score(uniq, threats)
-            return cost[inv], exposure[inv]
-        lengths = np.array([_polyline_length(c) for c in candidates])
-        cost = lengths.copy()
-        exposure = np.zeros(len(candidates))
-        padded = _pad(candidates)
-        grown = self._grown_radii(threats)
-        for k, est in threats:
-            parts, logw = self.localiser.posterior(k)
-            w = torch.softmax(logw, 0)
-            if k in grown:
-                parts = {**parts, "radius_m": grown[k]}
-            watts_per_m = float(est["power_w"]) / (self.altitude_m**2) / self.step_m
-            # objective (5) prices the interference; constraint (5d) forbids the
-            # disk itself (the SINR there is below Gamma_min), priced per metre
-            per_m = watts_per_m * self.metres_per_watt + self.agent.violation_cost_m
-            if self.agent.exit_m is None:
-                # open loop: every chord is flown to its end
-                risk = path_risk(padded, parts["jammer_xy"], w, parts["radius_m"])
-                exp_m = risk.exposure_m.numpy()
-                cost = cost + exp_m * per_m
-            else:
-                penalty, exp_m = _closed_loop_penalty(
-                    padded.numpy(), lengths, parts["jammer_xy"].numpy(), w.numpy(),
-                    parts["radius_m"].numpy(), per_m, self.agent.exit_m,
-                )
-                cost = cost + penalty
-            exposure = exposure + exp_m
-        return cost, exposure
+def _grown_radii(
+    threats: list[tuple[int, dict]], belief: Belief, mission: Mission, settings: Settings
+) -> dict[int, torch.Tensor]:
+    """Return particle radii made to agree with jammed samples the posterior leaves unexplained.
 
-    def _grown_radii(self, threats: list[tuple[int, dict]]) -> dict[int, torch.Tensor]:
-        """Return particle radii made to agree with jammed samples the posterior leaves unexplained.
+    A jammed sample is unexplained when no threat's posterior puts
+    ``inside_mass_min`` of its mass on disks containing it. Such samples
+    are remembered (the UAV knows where it was jammed after it has left),
+    and for as long as the posterior still misses them the disks of the
+    most plausible threat of each (most mass containing it, else the
+    nearest boundary, within half a radius) that miss it are grown to
+    contain it ``exit_m`` (at least one step) deep.
+    """
+    floor = settings.inside_mass_min
+    if floor is None or settings.exit_m is None or not threats:
+        return {}
+    if belief.jammed_now and belief.checked_step != belief.step:
+        belief.checked_step = belief.step
+        pos = belief.position
+        if _inside_mass(threats, belief, pos[None]).max(0).values[0] < floor:
+            belief.unexplained.append(pos)
+            del belief.unexplained[:-UNEXPLAINED_KEEP]
+    if not belief.unexplained:
+        return {}
+    pts = np.stack(belief.unexplained)
+    mass, gap, d, inside = _inside_mass(threats, belief, pts, full=True)
+    depth = max(settings.exit_m or 0.0, mission.step_m)
+    explained = mass.max(0).values >= floor
+    out: dict[int, torch.Tensor] = {}
+    for q in torch.nonzero(~explained).flatten().tolist():
+        # the most plausible threat: most mass containing it, else the nearest boundary
+        j = max(range(len(threats)), key=lambda t: (float(mass[t, q]), -float(gap[t, q])))
+        k, est = threats[j]
+        if float(gap[j, q]) > 0.5 * float(est["radius_m"]):
+            continue  # too far from every threat to be one of theirs
+        r = out[k] if k in out else belief.localiser.posterior(k)[0]["radius_m"]
+        # whole metres up: particles of equal radius in a cell still merge
+        grow = torch.ceil(d[j][:, q] + depth).to(r.dtype)
+        out[k] = torch.where(inside[j][:, q], r, torch.maximum(r, grow))
+    return out
 
-        A jammed sample is unexplained when no threat's posterior puts
-        ``inside_mass_min`` of its mass on disks containing it. Such samples
-        are remembered (the UAV knows where it was jammed after it has left),
-        and for as long as the posterior still misses them the disks of the
-        most plausible threat of each (most mass containing it, else the
-        nearest boundary, within half a radius) that miss it are grown to
-        contain it ``exit_m`` (at least one step) deep.
-        """
-        floor = self.agent.inside_mass_min
-        if floor is None or self.agent.exit_m is None or not threats:
-            return {}
-        step = int(self.base._step)
-        if self.jammed_now and self._checked_step != step:
-            self._checked_step = step
-            pos = np.asarray(self.base.position, dtype=np.float64)
-            if self._inside_mass(threats, pos[None]).max(0).values[0] < floor:
-                self._unexplained.append(pos)
-                del self._unexplained[: -self.UNEXPLAINED_KEEP]
-        if not self._unexplained:
-            return {}
-        pts = np.stack(self._unexplained)
-        mass, gap, d, inside = self._inside_mass(threats, pts, full=True)
-        depth = max(self.agent.exit_m or 0.0, self.step_m)
-        explained = mass.max(0).values >= floor
-        out: dict[int, torch.Tensor] = {}
-        for q in torch.nonzero(~explained).flatten().tolist():
-            # the most plausible threat: most mass containing it, else the nearest boundary
-            j = max(range(len(threats)), key=lambda t: (float(mass[t, q]), -float(gap[t, q])))
-            k, est = threats[j]
-            if float(gap[j, q]) > 0.5 * float(est["radius_m"]):
-                continue  # too far from every threat to be one of theirs
-            r = out[k] if k in out else self.localiser.posterior(k)[0]["radius_m"]
-            # whole metres up: particles of equal radius in a cell still merge
-            grow = torch.ceil(d[j][:, q] + depth).to(r.dtype)
-            out[k] = torch.where(inside[j][:, q], r, torch.maximum(r, grow))
-        return out
 
-    def _inside_mass(self, threats: list[tuple[int, dict]], pts: np.ndarray, full: bool = False):
-        """Return the posterior mass of disks containing each of ``pts``, shape (threats, Q).
+def _inside_mass(
+    threats: list[tuple[int, dict]], belief: Belief, pts: np.ndarray, full: bool = False
+):
+    """Return the posterior mass of disks containing each of ``pts`` (Q, 2), shape (threats, Q).
 
-        With ``full`` also the expected gap to the disks (threats, Q) and,
-        per threat, the particle distances and inside masks (M, Q).
-        """
-        p = torch.as_tensor(pts, dtype=torch.float64)
-        masses, gaps, ds, ins = [], [], [], []
-        for k, _ in threats:
-            parts, logw = self.localiser.posterior(k)
-            w = torch.softmax(logw.to(torch.float64), 0)
-            r = parts["radius_m"].to(torch.float64)[:, None]
-            xy = parts["jammer_xy"].to(torch.float64)
-            d = torch.sqrt(((xy[:, None, :] - p[None]) ** 2).sum(-1))  # (M, Q)
-            inside = d <= r
-            masses.append(w @ inside.to(torch.float64))
-            if full:
-                gaps.append(w @ torch.clamp(d - r, min=0.0))
-                ds.append(d)
-                ins.append(inside)
-        if not full:
-            return torch.stack(masses)
-        return torch.stack(masses), torch.stack(gaps), ds, ins
+    With ``full`` also the expected gap to the disks (threats, Q) and,
+    per threat, the particle distances and inside masks (M, Q).
+    """
+    p = torch.as_tensor(pts, dtype=torch.float64)
+    masses, gaps, ds, ins = [], [], [], []
+    for k, _ in threats:
+        parts, logw = belief.localiser.posterior(k)
+        w = torch.softmax(logw.to(torch.float64), 0)
+        r = parts["radius_m"].to(torch.float64)[:, None]
+        xy = parts["jammer_xy"].to(torch.float64)
+        d = torch.sqrt(((xy[:, None, :] - p[None]) ** 2).sum(-1))  # (M, Q)
+        inside = d <= r
+        masses.append(w @ inside.to(torch.float64))
+        if full:
+            gaps.append(w @ torch.clamp(d - r, min=0.0))
+            ds.append(d)
+            ins.append(inside)
+    if not full:
+        return torch.stack(masses)
+    return torch.stack(masses), torch.stack(gaps), ds, ins
 
 
 def _around_disk_m(x: np.ndarray, g: np.ndarray, c: np.ndarray, r: np.ndarray) -> np.ndarray:
