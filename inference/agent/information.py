@@ -178,9 +178,13 @@ def probes(
 
 def information(
     candidates: list[np.ndarray], threats: list[tuple[int, dict]], localiser: Any, step_m: float,
+    padded: torch.Tensor | None = None,
 ) -> np.ndarray:
-    """Return the expected information gain (nats) of every candidate, summed over threats, (n,)."""
-    padded = _pad(candidates).numpy()
+    """Return the expected information gain (nats) of every candidate, summed over threats, (n,).
+
+    ``padded`` is ``_pad(candidates)`` when the pricing already computed it.
+    """
+    padded = (_pad(candidates) if padded is None else padded).numpy()
     gain = np.zeros(len(candidates))
     for k, _ in threats:
         parts, logw = localiser.posterior(k)

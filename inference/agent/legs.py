@@ -50,7 +50,7 @@ def plan_leg(
     if settings.epistemic_weight > 0:
         candidates = candidates + information.probes(pos, goal, near, belief.contacts,
                                                      mission, settings)
-    cost, exposure = score(candidates, near, belief, mission, settings)
+    cost, exposure, padded = score(candidates, near, belief, mission, settings)
     leaves = _leaves_area(candidates, mission.known.area_m)
     if cont_index is not None:
         leaves[cont_index] = False  # already being flown: it stays inside
@@ -61,14 +61,15 @@ def plan_leg(
         arcs = _rescue_arcs(pos, goal, near, mission.known.area_m, settings.scales)
         if arcs:
             candidates = candidates + arcs
-            arc_cost, arc_exp = score(arcs, near, belief, mission, settings)
+            arc_cost, arc_exp, _ = score(arcs, near, belief, mission, settings)
+            padded = None  # resampled anew with the arcs (their point count differs)
             cost = np.concatenate([cost, arc_cost])
             exposure = np.concatenate([exposure, arc_exp])
             leaves = np.concatenate([leaves, _leaves_area(arcs, mission.known.area_m)])
     if settings.epistemic_weight > 0:
         # expected free energy: risk minus the worth of the information
         cost = cost - settings.epistemic_weight * information.information(
-            candidates, near, belief.localiser, mission.step_m)
+            candidates, near, belief.localiser, mission.step_m, padded)
     state.log.candidates_scored += len(candidates)
     pick = _pick(candidates, cost, exposure, leaves, cont_index, least_exposed,
                  settings.switch_margin_m)

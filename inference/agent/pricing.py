@@ -26,8 +26,8 @@ UNEXPLAINED_KEEP = 64  # unexplained jammed samples remembered (inside_mass_min)
 def score(
     candidates: list[np.ndarray], threats: list[tuple[int, dict]], belief: Belief,
     mission: Mission, settings: Settings,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Return the expected cost (m) and expected metres inside the disks of candidates.
+) -> tuple[np.ndarray, np.ndarray, torch.Tensor]:
+    """Return the expected cost (m) and metres inside the disks of candidates, and their resampling.
 
     Parameters
     ----------
@@ -42,6 +42,9 @@ def score(
     Returns
     -------
     cost, exposure : ndarray of shape (n,)
+    padded : Tensor of shape (n, P, 2)
+        The candidates resampled to one count of points (``_pad``), handed on
+        to the information term so that it is not computed twice.
     """
     # the words placed from several hypotheses often coincide: price each once
     first: dict[tuple[int, bytes], int] = {}
@@ -49,8 +52,8 @@ def score(
                     for c in candidates])
     if len(first) < len(candidates):
         uniq = [candidates[i] for i in np.unique(inv, return_index=True)[1]]
-        cost, exposure = score(uniq, threats, belief, mission, settings)
-        return cost[inv], exposure[inv]
+        cost, exposure, padded = score(uniq, threats, belief, mission, settings)
+        return cost[inv], exposure[inv], padded[torch.from_numpy(inv)]
     lengths = np.array([_polyline_length(c) for c in candidates])
     cost = lengths.copy()
     exposure = np.zeros(len(candidates))
@@ -77,7 +80,7 @@ def score(
             )
             cost = cost + penalty
         exposure = exposure + exp_m
-    return cost, exposure
+    return cost, exposure, padded
 
 
 def _grown_radii(

@@ -319,12 +319,13 @@ class Observation:
     @classmethod
     def from_env(cls, obs: dict, info: dict | None = None, done: bool = False) -> Observation:
         """Read an :class:`~gdbn.datasets.env.UavJammingEnv` observation (and its step info)."""
+        # read once per 1 m step: tolist() gives the Python ints the loop compares
         return cls(
             position=np.asarray(obs["position"], dtype=np.float64),
             sinr_db=float(np.asarray(obs["sinr_db"]).reshape(-1)[0]),
             step=int(np.asarray(obs["step"]).reshape(-1)[0]),
-            live=tuple(int(i) for i in np.flatnonzero(np.asarray(obs["live"]) > 0)),
-            visited=tuple((info or {}).get("visited", ())),
+            live=tuple(np.flatnonzero(np.asarray(obs["live"]) > 0).tolist()),
+            visited=tuple(info["visited"]) if info and "visited" in info else (),
             done=bool(done),
         )
 
