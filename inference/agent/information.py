@@ -90,11 +90,14 @@ def expected_information_gain(
     n_cat = int(math.ceil(float(s_mid.max()) / step_m)) + 2
     cat = np.where(has, np.floor(s_first / step_m).astype(np.int64), n_cat - 1)
     key = (np.arange(len(hit))[:, None] * 2 + start) * n_cat + cat  # (h, M)
-    uniq, inv = np.unique(key, return_inverse=True)
-    p = np.bincount(inv.reshape(-1), np.broadcast_to(W, key.shape).reshape(-1),
-                    minlength=len(uniq))
-    terms = np.where(p > 0, -p * np.log(np.where(p > 0, p, 1.0)), 0.0)
-    out[hit] = np.bincount(uniq // (2 * n_cat), terms, minlength=len(hit))
+    # the mass of every pattern, binned by its key directly (a dense bincount
+    # over h * 2 * n_cat bins: cheaper than sorting the keys; each bin sums
+    # its particles in the same order, so the entropy is the same to the bit)
+    p = np.bincount(key.reshape(-1), np.broadcast_to(W, key.shape).reshape(-1),
+                    minlength=len(hit) * 2 * n_cat)
+    seen = np.flatnonzero(p > 0)
+    terms = -p[seen] * np.log(p[seen])
+    out[hit] = np.bincount(seen // (2 * n_cat), terms, minlength=len(hit))
     return out
 
 
