@@ -258,9 +258,13 @@ def _inside_window(mid: np.ndarray, seg: np.ndarray, C: np.ndarray, R: np.ndarra
     centre = C.mean(0)
     pts = torch.from_numpy((mid[hit[:, None], ks] - centre).astype(np.float32))  # (h, width, 2)
     c32 = torch.from_numpy((C - centre).astype(np.float32))
-    dx = pts[..., 0, None] - c32[:, 0]
-    dy = pts[..., 1, None] - c32[:, 1]
-    inside = dx * dx + dy * dy <= torch.from_numpy((R * R).astype(np.float32))  # (h, width, M)
+    # contiguous operands and squares taken in place: half the (h, width, M)
+    # temporaries of dx * dx + dy * dy, the same float32 operations (same bits)
+    dx = pts[..., 0, None].contiguous() - c32[:, 0].contiguous()
+    dy = pts[..., 1, None].contiguous() - c32[:, 1].contiguous()
+    dx.mul_(dx)
+    dy.mul_(dy)
+    inside = dx.add_(dy) <= torch.from_numpy((R * R).astype(np.float32))  # (h, width, M)
     inside &= torch.from_numpy(valid)[..., None]
     seg_w = torch.from_numpy(np.where(valid, seg[hit[:, None], ks], 0.0).astype(np.float32))
     return hit, ks, k_lo, k_hi, inside, seg_w
