@@ -510,6 +510,7 @@ def test_state_dict_follows_the_one_convention(fitted):
             "calibration",
             "train_missions",
             "calibration_missions",
+            "reference",
         ]
     )
     init = inspect.signature(SignalDictionary.__init__).parameters

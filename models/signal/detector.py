@@ -61,9 +61,15 @@ class SignalDetector:
         ``k``: consecutive valid steps above the threshold.
     diagnostic_power : float
         ``n`` of the diagnostic message.
+    reference : {"raw", "nominal"}
+        What the letters were learned on (the dictionary's ``reference_``):
+        under "nominal" every sample is ``sinr_db - nominal_db``, so
+        :meth:`step` and :meth:`step_block` need the nominal SINR at the
+        UAV's position (:mod:`~gdbn.models.signal.reference`).
 
     Attributes
     ----------
+    reference : str
     threshold : float
     persistence : int
     n_missing : int
@@ -96,10 +102,15 @@ class SignalDetector:
         threshold: float,
         persistence: int = 2,
         diagnostic_power: float = 3.0,
+        *,
+        reference: str = "raw",
     ):
         check_is_fitted(gdbn_model, FITTED)
         check_scalar(threshold, "threshold", numbers.Real)
         check_scalar(persistence, "persistence", numbers.Integral, low=1)
+        if reference not in ("raw", "nominal"):
+            raise ValueError(f"reference must be 'raw' or 'nominal'; got {reference!r}")
+        self.reference = reference
         self.threshold = float(threshold)
         self.persistence = int(persistence)
         self._core = gdbn_model._core(diagnostic_power)
@@ -126,20 +137,34 @@ class SignalDetector:
         K = self._core.K
         return self._stats[2 * K : 3 * K].copy()
 
-    def step(self, sinr_db: float) -> DetectionInfo:
+    def _signal(self, sinr_db: Any, nominal_db: Any) -> Any:
+        # What the letters see: the SINR, or its deviation from the nominal.
+        if self.reference == "raw":
+            return sinr_db
+        if nominal_db is None:
+            raise ValueError(
+                "nominal_db must be given: this detector's letters are on the deviation "
+                "from the nominal SINR (reference='nominal'); got None"
+            )
+        return sinr_db - nominal_db
+
+    def step(self, sinr_db: float, nominal_db: float | None = None) -> DetectionInfo:
         """Process one SINR sample.
 
         Parameters
         ----------
         sinr_db : float
             Measured SINR (dB); NaN / inf marks a dropout.
+        nominal_db : float, optional
+            Jammer-free SINR (dB) at the UAV's position; required under the
+            "nominal" reference, ignored under "raw".
 
         Returns
         -------
         DetectionInfo
         """
         core, K = self._core, self._core.K
-        g = float(sinr_db)
+        g = float(self._signal(float(sinr_db), nominal_db))
         self.n_steps += 1
         if not math.isfinite(g):
             # Time passes: predict the belief one step, keep everything else.
@@ -174,20 +199,28 @@ class SignalDetector:
         onset = self._run == self.persistence
         return DetectionInfo(abnormality, float(self._stats[-1]), detected, onset, False)
 
-    def step_block(self, sinr_db: Any) -> DetectionBlock:
+    def step_block(self, sinr_db: Any, nominal_db: Any = None) -> DetectionBlock:
         """Process consecutive samples of the stream at once.
 
         Parameters
         ----------
         sinr_db : array-like of shape (T,)
             Measured SINR (dB); NaN / inf entries are dropouts.
+        nominal_db : array-like of shape (T,), optional
+            Nominal SINR at every sample; required under the "nominal" reference.
 
         Returns
         -------
         DetectionBlock
             Fields of shape (T,), as :meth:`step` would give one by one.
         """
-        g = np.asarray(sinr_db, dtype=np.float64).reshape(1, -1)
+        raw = np.asarray(sinr_db, dtype=np.float64)
+        nom = None if nominal_db is None else np.asarray(nominal_db, dtype=np.float64)
+        if nom is not None and self.reference == "nominal" and nom.shape != raw.shape:
+            raise ValueError(
+                f"nominal_db must have the shape of sinr_db {raw.shape}; got {nom.shape}"
+            )
+        g = np.asarray(self._signal(raw, nom), dtype=np.float64).reshape(1, -1)
         state = FilterState(
             self._stats[None, :],
             np.array([self._last]),

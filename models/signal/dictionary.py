@@ -35,6 +35,7 @@ from gdbn.models.signal.features import KIND_NAMES, signal_features
 from gdbn.models.signal.filtering import DetectionBlock, initial_state, run_filter
 from gdbn.models.signal.letters import SignalGDBN
 from gdbn.models.signal.model import SignalJammerGDBN
+from gdbn.models.signal.reference import REFERENCES, dataset_reference
 from gdbn.models.signal.state import FITTED_SCALARS, GDBN_PARAMS
 from gdbn.models.signal.streaming import (
     merge_samples,
@@ -104,6 +105,14 @@ class SignalDictionary(SignalJammerGDBN):
         Diagonal regularisation of the covariances.
     random_state : int
         Seed of the split, the subsampling and the vocabularies.
+    reference : {"auto", "raw", "nominal"}
+        What the letters are learned on (:mod:`~gdbn.models.signal.reference`):
+        the measured SINR ``Gamma_t`` ("raw") or its deviation
+        ``Delta_t = Gamma_t - Gamma_nominal(x_t)`` from the jammer-free SINR
+        at the UAV's position ("nominal"). "auto" picks "nominal" when the
+        dataset's world jams physically and "raw" otherwise (the paper's
+        world: its bundles are unchanged). :meth:`fit` resolves "auto" to
+        "raw" (its streams carry no positions).
 
     Attributes
     ----------
@@ -119,6 +128,27 @@ class SignalDictionary(SignalJammerGDBN):
     sinr_noise_db_ : float
     step_m_ : float
         Trajectory step (m); a km is ``1000 / step_m_`` steps.
+    reference_ : {"raw", "nominal"}
+        The resolved reference; :meth:`detector`, :meth:`score` and
+        :meth:`evaluate` take the nominal SINR when it is "nominal". A bundle
+        saved before the reference existed loads as "raw".
+
+    Notes
+    -----
+    The jammer indicator ``J_t`` is the training data's ``jammed`` column:
+    the UAV is within an active jammer's radius, horizontally (the gate
+    ``beta_j`` of eq. (6), :mod:`gdbn.datasets.shards`), in every world. Under
+    physical jamming the radius gates no interference (``worlds/physical.toml``
+    sets it to 150 m, beyond the region where the SINR floor fails), so
+    there ``J_t = 1`` reads "near a jammer", not "SINR below Gamma_min".
+    The label is kept rather than replaced by "felt interference above
+    3 dB" (``Delta_t < -3`` dB): in the physical world every step of a
+    mission with a jammer feels more than 3 dB (0.003 W at 1 km is 5 dB over
+    the -60 dBm noise; on seeded missions of ``worlds/physical.toml`` the
+    noise-free deviation is below -13 dB on 100% of their steps), so that
+    label is constant along each flight, gives no entry or exit steps to learn
+    and says only "some jammer exists", which the deviation itself already
+    shows; "near a jammer" is what the localiser and the SINR floor need.
 
     References
     ----------
@@ -143,6 +173,7 @@ class SignalDictionary(SignalJammerGDBN):
         diagnostic_power: float = 3.0,
         reg_covar: float = 1e-6,
         random_state: int = 0,
+        reference: str = "auto",
     ):
         super().__init__(
             max_letters=max_nominal_letters + max_jammed_letters + 2 * max_transition_letters,
@@ -163,6 +194,7 @@ class SignalDictionary(SignalJammerGDBN):
         self.calibration_fraction = calibration_fraction
         self.max_calibration_missions = max_calibration_missions
         self.diagnostic_power = diagnostic_power
+        self.reference = reference
 
     # ------------------------------------------------------------- fitting
 
@@ -194,6 +226,10 @@ class SignalDictionary(SignalJammerGDBN):
             check_scalar(
                 self.sinr_noise_db, "sinr_noise_db", numbers.Real, low=0.0, include_low=False
             )
+        if not isinstance(self.reference, str) or self.reference not in REFERENCES:
+            raise ValueError(
+                f"reference must be one of {list(REFERENCES)}; got {self.reference!r}"
+            )
         # The letter level's and its learners' own parameters, before any data is read.
         self._make_gdbn(1.0)._validate_params()
         _check_vocabulary_params(self.vocabulary_params)
@@ -217,6 +253,7 @@ class SignalDictionary(SignalJammerGDBN):
         """
         self._validate_params()
         self.sinr_noise_db_ = float(1.0 if self.sinr_noise_db is None else self.sinr_noise_db)
+        self.reference_ = "raw" if self.reference == "auto" else self.reference
         self.gdbn_ = self._make_gdbn(self.sinr_noise_db_).fit(sequences, letters)
         return self
 
@@ -273,8 +310,9 @@ class SignalDictionary(SignalJammerGDBN):
             sinr_noise_db if self.sinr_noise_db is None else self.sinr_noise_db
         )
         self.step_m_ = float(step_m)
+        self.reference_ = dataset_reference(self.reference, dataset)
         tasks = [
-            {**task, "train": np.intersect1d(ids, train_ids).tolist(),
+            {**task, "reference": self.reference_, "train": np.intersect1d(ids, train_ids).tolist(),
              "calibration": np.intersect1d(ids, cal_ids).tolist()}
             for task, ids in zip(shard_tasks(dataset), shards, strict=True)
         ]
@@ -326,7 +364,7 @@ class SignalDictionary(SignalJammerGDBN):
         vocabs = [g.fit_vocabulary(kind, X) for kind, (_, X) in enumerate(first["samples"])]
         letters = [{"nodes": v.nodes_, "weights": v.feature_weights_} for v in vocabs]
         second = [{"path": t["path"], "shard": t["shard"], "train": t["train"],
-                   "vocabularies": letters} for t in tasks]
+                   "reference": t["reference"], "vocabularies": letters} for t in tasks]
         sums = fold_shards(shard_map, statistics_shard, second, merge_sums)
         return g.fit_statistics(vocabs, sums), first["nominal"]
 
@@ -335,7 +373,8 @@ class SignalDictionary(SignalJammerGDBN):
         if not nominal:
             raise ValueError("the calibration missions have no jammer-free stream to calibrate on")
         self.threshold_ = float("nan")
-        abnormality = self.score(pad_streams(nominal)).abnormality
+        # The streams are already in the reference (deviations under "nominal").
+        abnormality = self._score_signal(pad_streams(nominal), float("nan")).abnormality
         km = sum(len(s) for s in nominal) * self.step_m_ / 1000.0
         calib = calibrate_threshold(abnormality, self.persistence, self.false_alarm_per_km, km)
         calib.update(n_streams=len(nominal), n_missions=len(cal_ids))
@@ -358,6 +397,25 @@ class SignalDictionary(SignalJammerGDBN):
     #: Stored in ``config["fitted"]`` beside the letter level (part ``"gdbn"``)
     #: by the inherited :meth:`state_dict` / :meth:`from_state_dict`.
     state_scalars = FITTED_SCALARS
+
+    @classmethod
+    def from_state_dict(cls, arrays: dict[str, Any], config: dict[str, Any]) -> SignalDictionary:
+        """Rebuild from :meth:`state_dict` output; a bundle without a reference loads as "raw".
+
+        Parameters
+        ----------
+        arrays : dict of str to Tensor
+        config : dict
+
+        Returns
+        -------
+        SignalDictionary
+        """
+        fitted = config.get("fitted") if isinstance(config, dict) else None
+        if isinstance(fitted, dict) and "reference" not in fitted:
+            # Saved before the reference existed: those letters are on the raw SINR.
+            config = {**config, "fitted": {**fitted, "reference": "raw"}}
+        return super().from_state_dict(arrays, config)
 
     # -------------------------------------------------------------- queries
 
@@ -406,17 +464,24 @@ class SignalDictionary(SignalJammerGDBN):
             self.threshold_ if threshold is None else threshold,
             self.persistence if persistence is None else persistence,
             self.diagnostic_power,
+            reference=getattr(self, "reference_", "raw"),
         )
 
-    def score(self, sinr_db: Any, threshold: float | None = None) -> DetectionBlock:
+    def score(
+        self, sinr_db: Any, threshold: float | None = None, *, nominal_db: Any = None
+    ) -> DetectionBlock:
         """Run the detector over many streams at once (batched along streams).
 
         Parameters
         ----------
         sinr_db : array-like of shape (T,) or (B, T)
-            SINR streams, NaN-padded to a common length (NaN = dropout).
+            Measured SINR streams, NaN-padded to a common length (NaN = dropout).
         threshold : float, optional
             Defaults to ``threshold_``.
+        nominal_db : array-like of the shape of ``sinr_db``, optional
+            The nominal SINR at every step; required when ``reference_`` is
+            "nominal" (the streams scored are ``sinr_db - nominal_db``),
+            ignored under "raw".
 
         Returns
         -------
@@ -426,22 +491,36 @@ class SignalDictionary(SignalJammerGDBN):
         """
         check_is_fitted(self, ["gdbn_"])
         g = np.asarray(sinr_db, dtype=np.float64)
-        single = g.ndim == 1
-        g = np.atleast_2d(g)
-        if g.ndim != 2:
+        if g.ndim not in (1, 2):
             raise ValueError(f"sinr_db must have shape (T,) or (B, T); got {np.shape(sinr_db)}")
+        if getattr(self, "reference_", "raw") == "nominal":
+            if nominal_db is None:
+                raise ValueError(
+                    "nominal_db must be given (shape of sinr_db) for a dictionary trained on "
+                    "the 'nominal' reference; got None"
+                )
+            nom = np.asarray(nominal_db, dtype=np.float64)
+            if nom.shape != g.shape:
+                raise ValueError(
+                    f"nominal_db must have the shape of sinr_db {g.shape}; got {nom.shape}"
+                )
+            g = g - nom
         thr = getattr(self, "threshold_", float("nan")) if threshold is None else threshold
+        block = self._score_signal(np.atleast_2d(g), float(thr))
+        return DetectionBlock(*(a[0] for a in block)) if g.ndim == 1 else block
+
+    def _score_signal(self, g: np.ndarray, thr: float) -> DetectionBlock:
+        # The batched filter over (B, T) streams already in the reference.
         core = self.gdbn_._core(self.diagnostic_power)
         parts = []
         # Groups of streams bound the work arrays (streams x 256 steps x K).
         for start in range(0, g.shape[0], 256):
             rows = g[start : start + 256]
             block, _ = run_filter(
-                core, initial_state(core, rows.shape[0]), rows, float(thr), int(self.persistence)
+                core, initial_state(core, rows.shape[0]), rows, thr, int(self.persistence)
             )
             parts.append(block)
-        block = DetectionBlock(*(np.concatenate(f, axis=0) for f in zip(*parts, strict=True)))
-        return DetectionBlock(*(a[0] for a in block)) if single else block
+        return DetectionBlock(*(np.concatenate(f, axis=0) for f in zip(*parts, strict=True)))
 
     def evaluate(self, dataset: Any, mission_ids: Any = None) -> dict[str, Any]:
         """Measure detection on (held-out) missions of a dataset.

@@ -41,6 +41,9 @@ def evaluate_detection(signal: Any, dataset: Any, mission_ids: Any = None) -> di
     * ``false_detections_per_km``: detection onsets on the jammer-free
       streams (no jammed step), per km flown.
 
+    A dictionary on the "nominal" reference scores every stream's deviation
+    from the nominal SINR at its positions.
+
     Parameters
     ----------
     signal : SignalDictionary
@@ -67,7 +70,10 @@ def evaluate_detection(signal: Any, dataset: Any, mission_ids: Any = None) -> di
     on_h1_leg = _on_h1_legs(mid, hyp, c["leg"].astype(np.int64), c["leg_jammer"])
     cuts = np.flatnonzero(np.diff(mid * 2 + hyp)) + 1
     sinr = np.split(c["sinr_db"].astype(np.float64), cuts)
-    block = signal.score(pad_streams(sinr))
+    nominal = None
+    if getattr(signal, "reference_", "raw") == "nominal":
+        nominal = pad_streams(np.split(_nominal_rows(dataset, mid, mission_ids), cuts))
+    block = signal.score(pad_streams(sinr), nominal_db=nominal)
     lengths = [len(s) for s in sinr]
     A = np.concatenate([block.abnormality[i, :n] for i, n in enumerate(lengths)])
     P = np.concatenate([block.p_jammed[i, :n] for i, n in enumerate(lengths)])
@@ -83,6 +89,18 @@ def evaluate_detection(signal: Any, dataset: Any, mission_ids: Any = None) -> di
     }
     out.update(_crossings(block, np.split(jammed, cuts), signal.step_m_))
     return out
+
+
+def _nominal_rows(dataset: Any, mid: np.ndarray, mission_ids: Any) -> np.ndarray:
+    # The nominal SINR of every selected row, from its position and scenario.
+    from gdbn.models.signal.reference import mission_nominal_db, scenarios_of
+
+    xy = dataset.steps(columns=["mission_id", "x", "y"])
+    rows = xy.column("mission_id").to_numpy().astype(np.int64)
+    keep = np.ones(len(rows), bool) if mission_ids is None else np.isin(rows, np.unique(mid))
+    scenarios = scenarios_of(dataset.missions(columns=["mission_id", "scenario_json"]))
+    return mission_nominal_db(mid, scenarios, xy.column("x").to_numpy()[keep],
+                              xy.column("y").to_numpy()[keep])
 
 
 def _on_h1_legs(mid: np.ndarray, hyp: np.ndarray, leg: np.ndarray, leg_jammer: Any) -> np.ndarray:

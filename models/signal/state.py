@@ -44,6 +44,7 @@ FITTED_SCALARS = (
     "calibration_",
     "train_missions_",
     "calibration_missions_",
+    "reference_",
 )
 
 

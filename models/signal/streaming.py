@@ -13,7 +13,10 @@ step its letter and returns sums: letter counts, sums of ``x - ref`` and
 small), the transition, initial and jammer count tables, and the dynamics'
 per-letter counts and sums of ``dx`` and ``dx dx^T``. :func:`merge_samples`
 and :func:`merge_sums` are the reductions; the caller folds them in shard
-order, so the result is identical for any shard map.
+order, so the result is identical for any shard map. A task's
+``reference`` (:mod:`~gdbn.models.signal.reference`; default ``"raw"``)
+replaces ``Gamma_t`` by its deviation from the nominal SINR in both passes
+and in the calibration streams.
 
 References
 ----------
@@ -28,6 +31,7 @@ import numpy as np
 
 from gdbn.models.signal.evaluation import split_streams
 from gdbn.models.signal.features import KIND_NAMES, transition_kinds
+from gdbn.models.signal.reference import mission_nominal_db, scenarios_of
 from gdbn.models.signal.tables import check_training_arrays, count_tables, nearest_letter
 
 __all__ = [
@@ -78,11 +82,24 @@ def sample_keys(
 
 
 def _read(task: dict[str, Any]) -> dict[str, np.ndarray]:
+    # The shard's COLUMNS; under the "nominal" reference (task["reference"])
+    # "sinr_db" holds Delta_t = Gamma_t - Gamma_nominal(x_t) instead, from
+    # the positions and the shard's scenarios (docs/design.md, "Worlds").
     from gdbn.datasets.storage import open_for_shards
 
     dataset = open_for_shards(task["path"])
-    table = dataset.read_shard("steps", task["shard"], columns=COLUMNS)
-    return {name: table.column(name).to_numpy() for name in COLUMNS}
+    nominal = task.get("reference", "raw") == "nominal"
+    columns = COLUMNS + ["x", "y"] if nominal else COLUMNS
+    table = dataset.read_shard("steps", task["shard"], columns=columns)
+    col = {name: table.column(name).to_numpy() for name in columns}
+    if nominal:
+        scenarios = scenarios_of(
+            dataset.read_shard("missions", task["shard"], ["mission_id", "scenario_json"])
+        )
+        col["sinr_db"] = col["sinr_db"].astype(np.float64) - mission_nominal_db(
+            col["mission_id"], scenarios, col.pop("x"), col.pop("y")
+        )
+    return col
 
 
 def shard_streams(col: dict[str, np.ndarray], train_ids: Any) -> dict[str, np.ndarray]:
