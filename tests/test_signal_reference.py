@@ -18,7 +18,11 @@ from gdbn.datasets.generate import generate_dataset
 from gdbn.datasets.storage import load_dataset
 from gdbn.datasets.world import load_world
 from gdbn.models.signal import SignalDictionary
-from gdbn.models.signal.reference import mission_nominal_db, scenarios_of
+from gdbn.models.signal.reference import (
+    jammer_free_deviations,
+    mission_nominal_db,
+    scenarios_of,
+)
 from gdbn.models.signal.streaming import shard_streams
 from gdbn.models.training import check_training_options
 
@@ -177,3 +181,30 @@ def test_evaluate_uses_the_reference(physical_dataset, physical_fitted):
     ev = physical_fitted.evaluate(physical_dataset, ids)
     assert ev["missions"] == len(ids)
     assert np.isfinite(ev["auc_all_steps"])
+
+
+def test_jammer_free_deviations_are_the_measurement_noise():
+    a = jammer_free_deviations([40_000, 60_000], 1.5, 9)
+    b = jammer_free_deviations([40_000, 60_000], 1.5, 9)
+    assert [len(x) for x in a] == [40_000, 60_000]
+    assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+    x = np.concatenate(a)
+    # 1e5 draws: the standard errors of the mean (0.0047) and of the standard
+    # deviation (0.0034) are far inside these 5-sigma-plus bounds.
+    assert abs(x.mean()) < 0.025 and abs(x.std() / 1.5 - 1.0) < 0.012
+
+
+def test_nominal_threshold_is_calibrated_on_jammer_free_flight(
+    physical_fitted, physical_dataset, jammer_free_dataset
+):
+    calib = physical_fitted.calibration_
+    assert calib["streams"] == "measurement noise"
+    mid = physical_dataset.steps(columns=["mission_id"]).column(0).to_numpy()
+    rows = int(np.isin(mid, physical_fitted.calibration_missions_).sum())
+    # Noise streams of the held-out streams' lengths: the same km.
+    assert calib["km"] == pytest.approx(rows * physical_fitted.step_m_ / 1000.0, rel=1e-12)
+    # Real jammer-free flights of the physical world (two missions, ~5 km):
+    # at the calibrated 0.05 per km the expected count is about 0.25.
+    ev = physical_fitted.evaluate(jammer_free_dataset)
+    assert ev["jammer_free_km"] > 3.0
+    assert ev["false_detections"] == 0

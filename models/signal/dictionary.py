@@ -35,7 +35,11 @@ from gdbn.models.signal.features import KIND_NAMES, signal_features
 from gdbn.models.signal.filtering import DetectionBlock, initial_state, run_filter
 from gdbn.models.signal.letters import SignalGDBN
 from gdbn.models.signal.model import SignalJammerGDBN
-from gdbn.models.signal.reference import REFERENCES, dataset_reference
+from gdbn.models.signal.reference import (
+    REFERENCES,
+    dataset_reference,
+    jammer_free_deviations,
+)
 from gdbn.models.signal.state import FITTED_SCALARS, GDBN_PARAMS
 from gdbn.models.signal.streaming import (
     merge_samples,
@@ -140,15 +144,20 @@ class SignalDictionary(SignalJammerGDBN):
     ``beta_j`` of eq. (6), :mod:`gdbn.datasets.shards`), in every world. Under
     physical jamming the radius gates no interference (``worlds/physical.toml``
     sets it to 150 m, beyond the region where the SINR floor fails), so
-    there ``J_t = 1`` reads "near a jammer", not "SINR below Gamma_min".
-    The label is kept rather than replaced by "felt interference above
-    3 dB" (``Delta_t < -3`` dB): in the physical world every step of a
-    mission with a jammer feels more than 3 dB (0.003 W at 1 km is 5 dB over
-    the -60 dBm noise; on seeded missions of ``worlds/physical.toml`` the
-    noise-free deviation is below -13 dB on 100% of their steps), so that
-    label is constant along each flight, gives no entry or exit steps to learn
-    and says only "some jammer exists", which the deviation itself already
-    shows; "near a jammer" is what the localiser and the SINR floor need.
+    there ``J_t = 1`` reads "near a jammer", neither "SINR below Gamma_min"
+    nor "interference felt". The letters keep that label: "felt interference
+    above 3 dB" (``Delta_t < -3`` dB) holds on every step of every flight of
+    a physical-world mission with a jammer (0.003 W at 1 km is 5 dB over the
+    -60 dBm noise; the noise-free deviation is below -13 dB on all steps of
+    seeded missions), so as a step label it has no entries or exits to learn.
+    What the detector flags is chosen by its calibration instead: under the
+    "nominal" reference the threshold is calibrated on jammer-free flights
+    (:func:`~gdbn.models.signal.reference.jammer_free_deviations`), so a
+    detection means "a deviation beyond the measurement noise", the issue's
+    "interference felt above 3 dB", and an onset far from the disks of a
+    jammed mission is a true detection, not a false one. Under "raw" the
+    threshold is calibrated, as in the paper's world, on the held-out
+    streams with no jammed step.
 
     References
     ----------
@@ -272,8 +281,10 @@ class SignalDictionary(SignalJammerGDBN):
         meet the jammers; the H1 expert avoids them). The threshold is then
         calibrated with :func:`calibrate_threshold` on the held-out missions'
         jammer-free streams (their H1 flights, and any stream with no jammed
-        step) so that ``false_alarm_per_km`` bounds the false-detection rate
-        with 90% confidence.
+        step; under the "nominal" reference, jammer-free flights of the same
+        km, whose deviation is the measurement noise) so that
+        ``false_alarm_per_km`` bounds the false-detection rate with 90%
+        confidence.
 
         The steps are read one shard at a time, in two passes
         (:mod:`~gdbn.models.signal.streaming`): the first keeps a seeded
@@ -316,7 +327,11 @@ class SignalDictionary(SignalJammerGDBN):
              "calibration": np.intersect1d(ids, cal_ids).tolist()}
             for task, ids in zip(shard_tasks(dataset), shards, strict=True)
         ]
-        self.gdbn_, nominal = self._fit_shards(tasks, shard_map)
+        self.gdbn_, first = self._fit_shards(tasks, shard_map)
+        nominal = first["nominal"]
+        if self.reference_ == "nominal":
+            nominal = jammer_free_deviations(first["calibration_lengths"],
+                                             self.sinr_noise_db_, int(self.random_state))
         self.fit_seconds_ = time.perf_counter() - t0
         self._calibrate(nominal, cal_ids)
         self.train_missions_ = train_ids.tolist()
@@ -347,7 +362,7 @@ class SignalDictionary(SignalJammerGDBN):
 
     def _fit_shards(
         self, tasks: list[dict[str, Any]], shard_map: Any
-    ) -> tuple[SignalGDBN, list[np.ndarray]]:
+    ) -> tuple[SignalGDBN, dict[str, Any]]:
         # Pass 1: kind counts, bottom-k samples, calibration streams; the
         # vocabularies on the merged samples; pass 2: the sums. P(J_t | J_{t-1})
         # from the H0 streams only.
@@ -366,7 +381,7 @@ class SignalDictionary(SignalJammerGDBN):
         second = [{"path": t["path"], "shard": t["shard"], "train": t["train"],
                    "reference": t["reference"], "vocabularies": letters} for t in tasks]
         sums = fold_shards(shard_map, statistics_shard, second, merge_sums)
-        return g.fit_statistics(vocabs, sums), first["nominal"]
+        return g.fit_statistics(vocabs, sums), first
 
     def _calibrate(self, nominal: list[np.ndarray], cal_ids: np.ndarray) -> None:
         # Held-out jammer-free streams, padded with NaN into one batch.
@@ -377,7 +392,9 @@ class SignalDictionary(SignalJammerGDBN):
         abnormality = self._score_signal(pad_streams(nominal), float("nan")).abnormality
         km = sum(len(s) for s in nominal) * self.step_m_ / 1000.0
         calib = calibrate_threshold(abnormality, self.persistence, self.false_alarm_per_km, km)
-        calib.update(n_streams=len(nominal), n_missions=len(cal_ids))
+        calib.update(n_streams=len(nominal), n_missions=len(cal_ids),
+                     streams="measurement noise" if self.reference_ == "nominal"
+                     else "held-out jammer-free")
         self.threshold_ = calib["threshold"]
         self.calibration_ = calib
 

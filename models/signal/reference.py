@@ -35,6 +35,7 @@ import numpy as np
 __all__ = [
     "REFERENCES",
     "dataset_reference",
+    "jammer_free_deviations",
     "mission_nominal_db",
     "nominal_db",
     "scenarios_of",
@@ -68,6 +69,35 @@ def dataset_reference(reference: str, dataset: Any) -> str:
 
     jamming = parse_world(world, source="config.world").channel.jamming
     return "nominal" if jamming == "physical" else "raw"
+
+
+def jammer_free_deviations(lengths: Any, sinr_noise_db: float, seed: int) -> list[np.ndarray]:
+    """Deviation streams of jammer-free flights: the measurement noise alone.
+
+    On a jammer-free flight the measured SINR is the nominal SINR plus the
+    receiver's ``N(0, sinr_noise_db^2)`` dB noise, independent per step
+    (:meth:`gdbn.datasets.channel.Channel.measure`), so ``Delta_t`` is that
+    noise: the null hypothesis of the "nominal" reference is known without
+    data. The threshold is calibrated on these streams because held-out
+    physical-world demonstrations hold almost no jammer-free flight (3% of
+    the missions of ``worlds/physical.toml`` draw no jammer, and every flight
+    of the others feels more than 3 dB of interference on every step).
+
+    Parameters
+    ----------
+    lengths : sequence of int
+        Steps of every stream (the held-out streams': the same km).
+    sinr_noise_db : float
+        Standard deviation of the measurement noise (dB).
+    seed : int
+        Seed (the dictionary's ``random_state``; stream 5 of it).
+
+    Returns
+    -------
+    list of ndarray of float64 of shape (T_k,)
+    """
+    rng = np.random.default_rng([int(seed), 5])
+    return [float(sinr_noise_db) * rng.standard_normal(int(n)) for n in lengths]
 
 
 def nominal_db(scenario: Any, x: Any, y: Any) -> np.ndarray:

@@ -173,7 +173,8 @@ def vocabulary_shard(task: dict[str, Any]) -> dict[str, Any]:
         ``counts`` (4,) steps per kind, ``samples`` (per kind a pair of keys
         (m_k,) and ``[Gamma, dGamma]`` (m_k, 2), m_k <= k), ``steps`` (training
         steps), ``nominal`` (the calibration missions' jammer-free SINR
-        streams, in dataset order).
+        streams, in dataset order), ``calibration_lengths`` (the steps of
+        every calibration stream, in dataset order).
     """
     col = _read(task)
     s = shard_streams(col, task["train"])
@@ -192,6 +193,7 @@ def vocabulary_shard(task: dict[str, Any]) -> dict[str, Any]:
         "samples": samples,
         "steps": int(len(s["X"])),
         "nominal": [g for g, j in streams if not j.any()],
+        "calibration_lengths": [len(g) for g, _ in streams],
         "k": int(task["max_samples"]),
     }
 
@@ -207,6 +209,7 @@ def merge_samples(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
         "samples": samples,
         "steps": a["steps"] + b["steps"],
         "nominal": a["nominal"] + b["nominal"],
+        "calibration_lengths": a["calibration_lengths"] + b["calibration_lengths"],
         "k": a["k"],
     }
 
