@@ -2,7 +2,9 @@
 
 This package owns the paper's third dictionary. The generalized signal state
 is ``gamma_t = [Gamma_t, dGamma_t]`` (measured SINR in dB and its per-step
-difference, ``dGamma_0 = 0`` as in the dataset's ``dsinr_db`` column). Its
+difference, ``dGamma_0 = 0`` as in the dataset's ``dsinr_db`` column), or,
+under the "nominal" reference (physical jamming), the same of
+``Delta_t = Gamma_t - Gamma_nominal(x_t)``. Its
 modules, by responsibility:
 
 * :mod:`~gdbn.models.signal.features` - ``gamma_t`` and the step kinds
@@ -25,6 +27,9 @@ modules, by responsibility:
   bottom-k vocabulary sample, sufficient statistics) and their merges;
 * :mod:`~gdbn.models.signal.state` - what its state dict holds beside the
   letter level;
+* :mod:`~gdbn.models.signal.reference` - what the letters are measured
+  against: the raw SINR or its deviation from the nominal (jammer-free)
+  SINR at the UAV's position, chosen by world;
 * :mod:`~gdbn.models.signal.evaluation` - detection metrics.
 
 References
