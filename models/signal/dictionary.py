@@ -392,9 +392,9 @@ class SignalDictionary(SignalJammerGDBN):
         abnormality = self._score_signal(pad_streams(nominal), float("nan")).abnormality
         km = sum(len(s) for s in nominal) * self.step_m_ / 1000.0
         calib = calibrate_threshold(abnormality, self.persistence, self.false_alarm_per_km, km)
-        calib.update(n_streams=len(nominal), n_missions=len(cal_ids),
-                     streams="measurement noise" if self.reference_ == "nominal"
-                     else "held-out jammer-free")
+        calib.update(n_streams=len(nominal), n_missions=len(cal_ids))
+        if self.reference_ == "nominal":
+            calib["streams"] = "measurement noise"  # raw: the held-out jammer-free streams
         self.threshold_ = calib["threshold"]
         self.calibration_ = calib
 
