@@ -43,13 +43,16 @@ def detect(belief: Belief, log: FlightLog, obs: Observation, mission: Mission) -
         return False
     log.sinr_db.append(z)
     # the UAV knows the nominal SINR of every position (mission information)
-    belief.jammed_now = z < float(nominal_db(mission, pos)) - belief.localiser.jam_threshold_db
+    nominal = float(nominal_db(mission, pos))
+    belief.jammed_now = z < nominal - belief.localiser.jam_threshold_db
     belief.jammed_run = belief.jammed_run + 1 if belief.jammed_now else 0
     if belief.jammed_run == 1:
         belief.contacts.append(pos.copy())
     if not belief.jammed_now:
         belief.last_clear = pos.copy()
-    info = belief.detector.step(z)
+    # a detector trained on the deviation from the nominal SINR (physical worlds,
+    # docs/design.md "Worlds") reads it; a raw-SINR detector ignores the argument
+    info = belief.detector.step(z, nominal)
     log.abnormality.append(float(info.abnormality))
     if info.onset:
         log.detections.append({"step": obs.step, "position": [float(pos[0]), float(pos[1])]})
