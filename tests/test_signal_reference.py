@@ -208,3 +208,22 @@ def test_nominal_threshold_is_calibrated_on_jammer_free_flight(
     ev = physical_fitted.evaluate(jammer_free_dataset)
     assert ev["jammer_free_km"] > 3.0
     assert ev["false_detections"] == 0
+
+
+def test_agent_flies_a_bundle_trained_on_the_deviation(physical_dataset):
+    """The agent feeds the detector the nominal SINR: a physical-world bundle flies.
+
+    Before the agent passed the nominal, a "nominal"-reference detector raised
+    on the first step; the flight must complete and score every finite sample.
+    """
+    from gdbn.datasets.generator import scenario_from_world
+    from gdbn.inference.agent import ActiveInferenceAgent
+    from gdbn.models.world import WorldModel
+
+    world = load_world(Path(__file__).resolve().parents[1] / PHYSICAL)
+    model = WorldModel.fit(physical_dataset.path, random_state=704)
+    assert model.signal.reference_ == "nominal"
+    scenario = scenario_from_world(world.with_counts(regions=5, jammers=2), 5, 2, 706)
+    record = ActiveInferenceAgent(model, n_particles=200, seed=0).fly(scenario)
+    assert record.complete
+    assert len(record.trajectory) > 10
