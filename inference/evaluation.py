@@ -50,6 +50,16 @@ Seeds: point ``k`` (file order) uses scenario seeds ``seed_base + 1000 k + i``
 unless it lists its own. The training missions' seeds are recomputed from the
 model's manifest and any overlap is refused.
 
+Worlds (docs/design.md, "Worlds"): a generator point may name a world file
+(``world = "FILE"``) whose missions it flies, a subset of the suite's
+policies (``policies``), its own world model (``[models]``, ``--model
+POINT=DIR``) and its own PPO/DQN bundles (``[rl_points.POINT]``); see
+:mod:`gdbn.inference.evaluation_models`. Such points are summarised with
+the worlds suite's figures too (objective (5) and its ratio to the
+expert's, steps below Gamma_min, reachable targets missed, false detections
+per km on jammer-free flights); a suite without them (the paper's) keeps
+its rows, summary and fingerprint.
+
 Layout: this module runs the flights and writes every file; the suite schema
 and parsing are in :mod:`gdbn.inference.evaluation_suite`, the rows and
 schema of ``results.parquet`` in :mod:`gdbn.inference.evaluation_results`,
@@ -73,6 +83,16 @@ from pathlib import Path
 from typing import Any
 
 from gdbn.datasets.scenario import atomic_write_text
+from gdbn.inference.evaluation_models import (
+    PointModel,
+    model_fingerprint,
+    resolve_models,
+    resolve_rl,
+    world_model,
+)
+from gdbn.inference.evaluation_models import (  # tests' fault hooks replace it here
+    scenario_of as _scenario_of,
+)
 from gdbn.inference.evaluation_results import (
     _add_ratios,
     _row,
@@ -135,28 +155,6 @@ _COST = {"bai": 10.0, "qlearning": 9.0, "qlearning_insitu": 8.0, "ppo": 0.5, "dq
          "expert": 0.3, "unaware": 0.1}
 
 
-def _scenario_of(task: dict[str, Any]):
-    if task["file"] is not None:
-        from gdbn.datasets.scenario import load_scenario
-
-        return load_scenario(task["file"])
-    from gdbn.datasets.generator import random_scenario
-
-    return random_scenario(task["regions"], task["jammers"], task["scenario_seed"])
-
-
-_WORLD_CACHE: dict[str, Any] = {}
-
-
-def _world(model_dir: str):
-    if model_dir not in _WORLD_CACHE:
-        from gdbn.models.world import WorldModel
-
-        _WORLD_CACHE.clear()
-        _WORLD_CACHE[model_dir] = WorldModel.load(model_dir)
-    return _WORLD_CACHE[model_dir]
-
-
 def _fly_task(task: dict[str, Any]) -> dict[str, Any]:
     """Fly one policy on one scenario; return its result row (and record if asked)."""
     from gdbn.executors import limit_threads
@@ -169,7 +167,7 @@ def _fly_task(task: dict[str, Any]) -> dict[str, Any]:
 
             opts = task["agent"]
             record = ActiveInferenceAgent(
-                _world(task["model_dir"]), n_particles=opts["n_particles"], seed=opts["seed"]
+                world_model(task["model_dir"]), n_particles=opts["n_particles"], seed=opts["seed"]
             ).fly(scenario)
         elif policy in Q_POLICIES:
             from gdbn.inference.qlearning import fly_qlearning
@@ -212,18 +210,6 @@ class EvaluationReport:
     def all_passed(self) -> bool:
         """Whether every check of the suite holds at every point."""
         return all(c["passed"] for c in self.checks)
-
-
-def _training_seeds(world_training: dict[str, Any]) -> tuple[set[int], str]:
-    config = world_training.get("dataset_config") or {}
-    if "seed" not in config or "missions" not in config:
-        return set(), "unknown (the model's manifest has no dataset config)"
-    from gdbn.datasets.generate import mission_seed
-
-    seeds = {mission_seed(int(config["seed"]), i) for i in range(int(config["missions"]))}
-    return seeds, (
-        f"disjoint from the {len(seeds)} training missions (dataset seed {config['seed']})"
-    )
 
 
 def _fingerprint(config: dict[str, Any]) -> str:
@@ -323,6 +309,7 @@ def evaluate(
     progress: bool | None = None,
     retries: int = 2,
     figures: bool = True, rl_models: dict[str, str | os.PathLike[str]] | None = None,
+    point_models: dict[str, str | os.PathLike[str]] | None = None,
 ) -> EvaluationReport:
     """Run (or resume) an evaluation suite and write its results, summary and figures.
 
@@ -333,7 +320,7 @@ def evaluate(
     out_dir : path
         Output directory; rerunning with the same suite and model resumes.
     model_dir : path, optional
-        World-model bundle of ``gdbn train``; required if the suite flies ``bai``.
+        World-model bundle of ``gdbn train`` for the points without their own.
     workers, scheduler, executor
         Where the flights run (as for ``gdbn generate``): ``workers`` 1 inline,
         ``W > 1`` a process pool, ``scheduler`` a Dask address; or an
@@ -347,6 +334,8 @@ def evaluate(
     rl_models : dict, optional
         ``{"ppo": DIR, "dqn": DIR}`` (``gdbn rl train`` bundles) over the
         suite's ``[rl]``; a flown ``ppo``/``dqn`` without one is refused.
+    point_models : dict, optional
+        ``{point: DIR}`` (``--model POINT=DIR``), over ``[models]`` and ``model_dir``.
 
     Returns
     -------
@@ -363,17 +352,13 @@ def evaluate(
     if not isinstance(suite, Suite):
         suite = load_suite(suite)
     root = Path(out_dir)
-    model_dir, model_sha, train_seeds, seeding = _load_model(suite, model_dir)
-    rl = _resolve_rl(suite, rl_models)
+    models = resolve_models(suite, model_dir, point_models)
+    model_sha, model_dirs, seeding = model_fingerprint(models)
+    rl, rl_points = resolve_rl(suite, rl_models)
     tasks = plan_tasks(suite)
-    overlap = sorted({t["scenario_seed"] for t in tasks if t["scenario_seed"] in train_seeds})
-    if overlap:
-        raise EvaluationError(
-            f"suite: scenario seed(s) {overlap[:5]} are seeds of the model's training missions; "
-            "evaluation seeds must be disjoint from training (change seed_base or seeds)"
-        )
-    state = _start_state(root, suite, model_dir, model_sha, seeding, rl)
-    rows, todo = _pending(root, suite, tasks, model_dir, rl)
+    _refuse_training_seeds(tasks, models)
+    state = _start_state(root, suite, model_dirs, model_sha, seeding, rl, rl_points)
+    rows, todo = _pending(root, suite, tasks, models, rl, rl_points)
     retried = deaths = 0
     if todo:
         retried, deaths = _fly_all(root, suite, todo, rows, state, executor=executor,
@@ -394,43 +379,22 @@ def evaluate(
                             deaths, elapsed, checks)
 
 
-def _load_model(
-    suite: Suite, model_dir: str | os.PathLike[str] | None
-) -> tuple[Path | None, str | None, set[int], str]:
-    """Load the world model (cached for the flights); return its path, sha, training seeds, note."""
-    if "bai" in suite.policies and model_dir is None:
+def _refuse_training_seeds(tasks: list[dict[str, Any]],
+                           models: dict[str, PointModel | None]) -> None:
+    """Refuse a scenario seed that is a training mission of its point's model."""
+    overlap = sorted({t["scenario_seed"] for t in tasks if models[t["point"]] is not None
+                      and t["scenario_seed"] in models[t["point"]].train_seeds})
+    if overlap:
         raise EvaluationError(
-            "--model: required, the suite flies 'bai' (a bundle from `gdbn train`)"
+            f"suite: scenario seed(s) {overlap[:5]} are seeds of the model's training missions; "
+            "evaluation seeds must be disjoint from training (change seed_base or seeds)"
         )
-    if model_dir is None:
-        return None, None, set(), "no model: training seeds not checked"
-    from gdbn.bundle import BundleError, sha256_file
-    from gdbn.models.world import WorldModel
-
-    model_dir = Path(model_dir).resolve()
-    try:
-        world = WorldModel.load(model_dir)
-    except BundleError as exc:
-        raise EvaluationError(f"--model: {exc}") from None
-    model_sha = sha256_file(model_dir / "manifest.json")
-    train_seeds, seeding = _training_seeds(world.training_)
-    _WORLD_CACHE.clear()
-    _WORLD_CACHE[str(model_dir)] = world
-    return model_dir, model_sha, train_seeds, seeding
-
-
-def _resolve_rl(suite: Suite, rl_models) -> dict[str, dict[str, Any]]:
-    """Bundles of the learned policies the suite flies (none: Stable-Baselines3 not needed)."""
-    if not rl_models and not any(p in RL_POLICIES for p in suite.policies):
-        return {}
-    from gdbn.inference.rl.suite import resolve_rl_bundles
-
-    return resolve_rl_bundles(suite, rl_models)
 
 
 def _start_state(
-    root: Path, suite: Suite, model_dir: Path | None, model_sha: str | None, seeding: str,
+    root: Path, suite: Suite, model_dir: Any, model_sha: Any, seeding: str,
     rl: dict[str, dict[str, Any]] | None = None,
+    rl_points: dict[str, dict[str, dict[str, Any]]] | None = None,
 ) -> dict[str, Any]:
     """Check the output directory against this configuration; return the running state.
 
@@ -439,12 +403,16 @@ def _start_state(
     import gdbn
 
     config = {
-        "suite": suite.model_dump(mode="json", by_alias=True, exclude={"base_dir"}),
+        "suite": _suite_config(suite),
         "model_sha256": model_sha,
         "gdbn_version": gdbn.__version__,
     }
     if rl:  # absent without learned policies, so older evaluations still resume
         config["rl_manifest_sha256"] = {p: b["manifest_sha256"] for p, b in rl.items()}
+    if rl_points:
+        config["rl_points_manifest_sha256"] = {
+            k: {p: b["manifest_sha256"] for p, b in bundles.items()}
+            for k, bundles in rl_points.items()}
     fingerprint = _fingerprint(config)
     _check_out_dir(root, fingerprint)
     state = {
@@ -452,18 +420,42 @@ def _start_state(
         "schema": 1,
         "config": config,
         "config_sha256": fingerprint,
-        "model_dir": None if model_dir is None else str(model_dir),
+        "model_dir": model_dir,
         "seeding": seeding,
         "status": "running",
     }
     if rl:
         state["rl_models"] = rl
+    if rl_points:
+        state["rl_point_models"] = rl_points
     return state
 
 
+def _suite_config(suite: Suite) -> dict[str, Any]:
+    """Return the suite as the fingerprint sees it: per-point keys at their defaults dropped.
+
+    A suite without worlds, per-point policies, models or RL bundles (the
+    paper's) then has the fingerprint it had before those keys existed, and
+    its evaluations still resume.
+    """
+    data = suite.model_dump(mode="json", by_alias=True, exclude={"base_dir"})
+    for key in ("models", "rl_points"):
+        if not data[key]:
+            del data[key]
+    for point in data["points"]:
+        for key in ("world", "policies"):
+            if point[key] is None:
+                del point[key]
+    for check in data["checks"]:
+        if check["points"] is None:
+            del check["points"]
+    return data
+
+
 def _pending(
-    root: Path, suite: Suite, tasks: list[dict[str, Any]], model_dir: Path | None,
+    root: Path, suite: Suite, tasks: list[dict[str, Any]], models: dict[str, PointModel | None],
     rl: dict[str, dict[str, Any]] | None = None,
+    rl_points: dict[str, dict[str, dict[str, Any]]] | None = None,
 ) -> tuple[dict[str, dict[str, Any]], list[dict[str, Any]]]:
     """Return the rows already on disk (by flight id) and the flights still to fly, slow first."""
     rows: dict[str, dict[str, Any]] = {}
@@ -476,12 +468,14 @@ def _pending(
         if row is not None and (task["id"] != episode_id or _episode_path(root).exists()):
             rows[task["id"]] = row
             continue
+        model = models[task["point"]]
         todo.append({
             **task,
-            "model_dir": None if model_dir is None else str(model_dir),
+            "model_dir": None if model is None else str(model.dir),
             "agent": suite.agent.model_dump(),
             "qlearning": dict(suite.qlearning),
-            "rl_dirs": {p: b["dir"] for p, b in (rl or {}).items()},
+            "rl_dirs": {p: b["dir"] for p, b in
+                        {**(rl or {}), **(rl_points or {}).get(task["point"], {})}.items()},
             "keep_record": task["id"] == episode_id,
         })
     if rows:

@@ -119,10 +119,10 @@ def _localisation(figdir: Path, table: list[dict], summary: list[dict], sweep: s
             if r["x"] != x or not r["estimate_x"]:
                 continue
             est = np.column_stack([r["estimate_x"], r["estimate_y"]])
-            for tx, ty, hit in zip(r["jammer_true_x"], r["jammer_true_y"],
-                                   r["jammer_encountered"], strict=True):
-                if hit:
-                    k = int(np.argmin(np.hypot(est[:, 0] - tx, est[:, 1] - ty)))
+            # the one-to-one matching of the results rows (gdbn.inference.matching)
+            for tx, ty, hit, k in zip(r["jammer_true_x"], r["jammer_true_y"],
+                                      r["jammer_encountered"], r["jammer_estimate"], strict=True):
+                if hit and k >= 0:
                     dx.append(est[k, 0] - tx)
                     dy.append(est[k, 1] - ty)
         ax.plot(dx, dy, "s", ms=3.5, color=cmap(i / max(len(xs) - 1, 1)), alpha=0.7,
@@ -170,14 +170,15 @@ def _episode(root: Path, figdir: Path, suite: Any) -> Path | None:
     path = Path(root) / "episode" / "RUN.json"
     if suite.episode is None or not path.exists():
         return None
-    from gdbn.inference.evaluation import _scenario_of, plan_tasks
+    from gdbn.inference.evaluation_models import scenario_of
+    from gdbn.inference.evaluation_suite import plan_tasks
     from gdbn.inference.plots import plot_run
     from gdbn.inference.records import RunRecord
 
     record = RunRecord.load(path)
     task = next(t for t in plan_tasks(suite) if t["point"] == suite.episode.point
                 and t["seed_index"] == suite.episode.seed_index)
-    scenario = _scenario_of(task)
+    scenario = scenario_of(task)
     title = (f"{suite.name}/{suite.episode.point} seed {scenario.seed}: bai, "
              f"{record.path_length_m:.0f} m, I = {record.total_interference_w:.2e} W")
     if not math.isfinite(record.total_interference_w):

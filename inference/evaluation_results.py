@@ -5,9 +5,11 @@ metric of a run record; per true jammer whether the path encountered it, its
 one-to-one matched estimate (``-1`` for none), the error, the matched
 tracker's spread and whether its 90% region holds the truth, all from
 :func:`gdbn.inference.matching.score_flight`; and the cost of in-situ
-learning), :func:`result_schema`, the per-scenario ratios to the
-jammer-unaware and expert flights (:func:`_add_ratios`) and the atomic
-parquet writer.
+learning), the figures the worlds suite checks (:func:`_world_metrics`:
+objective (5), steps with the true SINR below Gamma_min, targets missed that
+were live long enough to reach), :func:`result_schema`, the per-scenario
+ratios to the jammer-unaware and expert flights (:func:`_add_ratios`) and
+the atomic parquet writer.
 """
 
 from __future__ import annotations
@@ -27,10 +29,11 @@ __all__ = ["result_schema"]
 
 def _row(task: dict[str, Any], scenario: Any, record: Any) -> dict[str, Any]:
     est = np.array([e.position for e in record.jammer_estimates], dtype=float).reshape(-1, 2)
-    true_xy = np.array([j.position for j in scenario.jammers], dtype=float).reshape(-1, 2)
     # the one score of localisation: one-to-one within 2 radii, missed and
     # spurious counted (gdbn.inference.matching)
-    score = score_flight(record, scenario.jammers)
+    # the scenario, not its jammer list: encounters follow its world (moving,
+    # switching, physical) and moving jammers are scored at their end positions
+    score = score_flight(record, scenario)
     m = score["matching"]
     q = (record.extra or {}).get("qlearning", {})
     training = [float(v) for v in q.get("training_interference_w", [])]
@@ -40,6 +43,7 @@ def _row(task: dict[str, Any], scenario: Any, record: Any) -> dict[str, Any]:
         if q.get("training") == "in_situ" else math.nan
     )
     # RMSE over the matched encountered jammers, beside the number missed
+    true_xy = score["true_xy"]
     bai = task["policy"] == "bai"
     loc_rmse = m.rmse_m if bai else math.nan
     return {
@@ -81,6 +85,55 @@ def _row(task: dict[str, Any], scenario: Any, record: Any) -> dict[str, Any]:
         "estimate_y": est[:, 1].tolist(),
         "training_episodes": len(training),
         "learning_interference_w": float(learning),
+        **_world_metrics(scenario, record),
+    }
+
+
+def _world_metrics(scenario: Any, record: Any) -> dict[str, Any]:
+    """Objective (5), steps below Gamma_min and reachable targets missed, of one flight.
+
+    Steps are counted as the environment charges them: t = 1..T, the UAV at
+    ``trajectory[t]`` at step t (:class:`gdbn.datasets.env.UavJammingEnv`).
+
+    Returns
+    -------
+    dict
+        ``objective``: ``lambda_1 path_length_m + lambda_2 total_interference_w``;
+        ``steps``: T; ``below_floor_steps``: steps whose true SINR (eq. 4,
+        the channel's, not the noisy measurement) is below ``sinr_min_db``;
+        ``reachable_missed``: targets the flight never visited that were live
+        long enough to reach (no ``vanish_step``, or the UAV's distance when
+        the target appeared, less the visit radius, at most ``step_m`` per
+        step of its live window).
+    """
+    from gdbn.datasets import physics
+    from gdbn.datasets.point_channel import PointChannel
+
+    obj = scenario.objective
+    traj = np.asarray(record.trajectory, dtype=float).reshape(-1, 2)
+    channel = PointChannel(scenario)
+    floor_db = scenario.channel.sinr_min_db
+    below = sum(bool(physics.sinr_floor_violated(channel.at(float(x), float(y), t).sinr_db,
+                                                 floor_db))
+                for t, (x, y) in enumerate(traj) if t >= 1)
+    visited = set(record.visited)
+    step = float(scenario.uav.step_m)
+    missed = 0
+    for n, target in enumerate(scenario.targets):
+        if n in visited:
+            continue
+        if target.vanish_step is None or len(traj) == 0:
+            missed += 1
+            continue
+        where = traj[min(target.appear_step, len(traj) - 1)]
+        gap = float(np.hypot(*(np.asarray(target.position) - where))) - step
+        missed += gap <= step * (target.vanish_step - target.appear_step)
+    return {
+        "objective": float(obj.lambda_distance * record.path_length_m
+                           + obj.lambda_interference * record.total_interference_w),
+        "steps": max(len(traj) - 1, 0),
+        "below_floor_steps": int(below),
+        "reachable_missed": int(missed),
     }
 
 
@@ -104,6 +157,8 @@ def result_schema():
         ("jammer_spread_m", pa.list_(f64)), ("jammer_covered_90", pa.list_(pa.bool_())),
         ("estimate_x", pa.list_(f64)), ("estimate_y", pa.list_(f64)),
         ("training_episodes", i64), ("learning_interference_w", f64),
+        ("objective", f64), ("steps", i64), ("below_floor_steps", i64),
+        ("reachable_missed", i64),
         ("interference_reduction", f64), ("time_ratio_vs_expert", f64),
     ])
 

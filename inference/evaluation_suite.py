@@ -59,8 +59,10 @@ Name = Annotated[StrictStr, Field(min_length=1, max_length=64, pattern=r"^[A-Za-
 PolicyName = Literal["expert", "bai", "qlearning", "qlearning_insitu", "unaware", "ppo", "dqn"]
 
 
-# Per-point metrics: name -> (kind, description). "mean" metrics average a row
-# column with a t interval; the others are pooled over the point's scenarios.
+# Per-point metrics: name -> kind. "mean" metrics average a row column with a
+# t interval; "pooled" ones are pooled over the point's scenarios; "world"
+# ones (gdbn.inference.evaluation_summary._world_point_metrics) appear only at
+# points that draw from a world file.
 _POINT_METRICS: dict[str, str] = {
     "total_interference_w": "mean",
     "completion_time_s": "mean",
@@ -87,6 +89,14 @@ _POINT_METRICS: dict[str, str] = {
     "loc_missed_fraction": "pooled",
     "loc_spread_rms_m": "pooled",
     "loc_coverage_90": "pooled",
+    # summarised at points that name a world (the paper's points keep their summary):
+    # what the worlds suite checks (issue 13's done-when lines)
+    "objective": "world",
+    "reachable_missed": "world",
+    "objective_ratio_vs_expert": "world",
+    "below_floor_share": "world",
+    "below_floor_excess_vs_expert": "world",
+    "false_detections_per_km": "world",
 }
 
 
@@ -137,10 +147,17 @@ class Check(_Strict):
     label: StrictStr = ""
     # a target is aimed at (a miss is reported); a requirement must hold
     target: bool = False
+    # the points it is checked at (None: every point where the metric exists)
+    points: Annotated[list[Name], Field(min_length=1)] | None = None
 
 
 class PointSpec(_Strict):
-    """One point of a sweep: a scenario generator with seeds, or scenario files."""
+    """One point of a sweep: a scenario generator with seeds, or scenario files.
+
+    A generator point draws from the paper's world, or from ``world`` (a
+    world file relative to the suite file, docs/design.md, "Worlds");
+    ``policies`` narrows the suite's policies at this point.
+    """
 
     name: Name
     sweep: Name = "custom"
@@ -150,13 +167,19 @@ class PointSpec(_Strict):
                      Field(min_length=1, max_length=SEED_STRIDE)] | None = None
     files: Annotated[list[StrictStr], Field(min_length=1, max_length=SEED_STRIDE)] | None = None
     x: StrictFloat | StrictInt | None = None
+    # the world file the generator draws from (relative to the suite file); None: the paper's
+    world: Annotated[StrictStr, Field(min_length=1)] | None = None
+    # a subset of the suite's policies flown at this point (None: all of them)
+    policies: Annotated[list[PolicyName], Field(min_length=1)] | None = None
 
     @model_validator(mode="after")
     def _one_source(self) -> PointSpec:
         if self.files is not None:
-            if self.regions is not None or self.jammers is not None or self.seeds is not None:
+            if (self.regions is not None or self.jammers is not None or self.seeds is not None
+                    or self.world is not None):
                 raise ValueError(
-                    "give either files or a generator (regions, jammers, seeds), not both"
+                    "give either files or a generator (regions, jammers, seeds, world), "
+                    "not both"
                 )
         elif self.regions is None or self.jammers is None:
             missing = [k for k in ("regions", "jammers") if getattr(self, k) is None]
@@ -178,6 +201,12 @@ class Suite(_Strict):
     # [rl]: policy -> bundle directory of `gdbn rl train` (relative: to the suite's folder);
     # `gdbn evaluate --rl-model ppo=DIR` overrides
     rl: dict[Literal["ppo", "dqn"], Annotated[StrictStr, Field(min_length=1)]] = {}
+    # [rl_points.POINT]: policy -> bundle flying ppo/dqn at that point only (over [rl])
+    rl_points: dict[Name, dict[Literal["ppo", "dqn"],
+                               Annotated[StrictStr, Field(min_length=1)]]] = {}
+    # [models]: point -> world-model bundle flying bai there (relative: to the suite's
+    # folder); `gdbn evaluate --model POINT=DIR` overrides, a plain --model DIR is the default
+    models: dict[Name, Annotated[StrictStr, Field(min_length=1)]] = {}
     episode: EpisodeSpec | None = None
     checks: list[Check] = []
     points: Annotated[list[PointSpec], Field(min_length=1, max_length=1000)]
@@ -232,9 +261,22 @@ class Suite(_Strict):
                     QLearningAgent(**{**DEFAULT_HYPERPARAMS, **self.qlearning})._validate_params()
                 except (TypeError, ValueError) as exc:
                     problems.append(f"qlearning: {exc}")
+        for table in ("models", "rl_points"):
+            unknown = sorted(set(getattr(self, table)) - set(names))
+            if unknown:
+                problems.append(f"{table}: unknown point(s) {unknown}; expected some of {names}")
+        for k, point in enumerate(self.points):
+            extra = sorted(set(point.policies or ()) - set(self.policies))
+            if extra:
+                problems.append(f"points[{k}].policies: {extra} not in the suite's policies "
+                                f"{self.policies}")
         for i, c in enumerate(self.checks):
             if c.policy not in self.policies and c.policy != REFERENCE_POLICY:
                 problems.append(f"checks[{i}].policy: {c.policy!r} is not in policies")
+            stray = sorted(set(c.points or ()) - set(names))
+            if stray:
+                problems.append(f"checks[{i}].points: unknown point(s) {stray}; expected some "
+                                f"of {names}")
             if c.metric not in _POINT_METRICS:
                 problems.append(
                     f"checks[{i}].metric: expected one of {sorted(_POINT_METRICS)}, "
@@ -250,9 +292,18 @@ class Suite(_Strict):
             return len(point.files)
         return len(point.seeds) if point.seeds is not None else self.seeds_per_point
 
-    def flown_policies(self) -> list[str]:
-        """Return the suite's policies plus the reference (``unaware``), in a fixed order."""
-        return [p for p in POLICIES if p in self.policies or p == REFERENCE_POLICY]
+    def flown_policies(self, point: PointSpec | None = None) -> list[str]:
+        """Return the policies flown (at ``point``, default the suite's) plus the reference.
+
+        The order is the fixed order of ``POLICIES``; the reference
+        (``unaware``) is always flown.
+        """
+        chosen = self.policies if point is None or point.policies is None else point.policies
+        return [p for p in POLICIES if p in chosen or p == REFERENCE_POLICY]
+
+    def world_path(self, point: PointSpec) -> Path | None:
+        """Return the world file a generator point draws from (None: the paper's world)."""
+        return None if point.world is None else Path(self.base_dir) / point.world
 
 
 # ------------------------------------------------------------------ loading
@@ -313,13 +364,31 @@ def parse_suite(data: Any, source: str | None = None, base_dir: str | os.PathLik
                                 f"got {name!r}")
             elif not path.is_file():
                 problems.append(f"points[{k}].files[{i}]: no such scenario file {str(path)!r}")
+        problems += _world_problems(suite, k, point)
     if problems:
         raise EvaluationError(problems, source)
     return suite
 
 
+def _world_problems(suite: Suite, k: int, point: PointSpec) -> list[str]:
+    """Check that a point's world file exists and satisfies world schema 1."""
+    path = suite.world_path(point)
+    if path is None:
+        return []
+    if not path.is_file():
+        return [f"points[{k}].world: no such world file {str(path)!r}"]
+    from gdbn.datasets.world import WorldError, load_world
+
+    try:
+        load_world(path)
+    except WorldError as exc:
+        return [f"points[{k}].world: {str(path)!r} is not a valid world: " + "; ".join(
+            exc.problems)]
+    return []
+
+
 def load_suite(suite: str | os.PathLike[str]) -> Suite:
-    """Load a built-in suite by name (``paper``, ``smoke``) or a suite TOML file.
+    """Load a built-in suite by name (``paper``, ``smoke``, ``worlds``) or a suite TOML file.
 
     Raises
     ------
@@ -355,6 +424,7 @@ def plan_tasks(suite: Suite) -> list[dict[str, Any]]:
     for k, point in enumerate(suite.points):
         n = suite.n_scenarios(point)
         for i in range(n):
+            world = suite.world_path(point)
             base = {
                 "point": point.name,
                 "point_index": k,
@@ -362,6 +432,8 @@ def plan_tasks(suite: Suite) -> list[dict[str, Any]]:
                 "x": float(point.x if point.x is not None else _default_x(point, k)),
                 "seed_index": i,
             }
+            if world is not None:  # absent otherwise, so the paper's tasks keep their keys
+                base["world"] = str(world.resolve())
             if point.files is not None:
                 base.update(file=str(Path(suite.base_dir) / point.files[i]), regions=None,
                             jammers=None, scenario_seed=None)
@@ -370,7 +442,7 @@ def plan_tasks(suite: Suite) -> list[dict[str, Any]]:
                         else suite.seed_base + SEED_STRIDE * k + i)
                 base.update(file=None, regions=point.regions, jammers=point.jammers,
                             scenario_seed=int(seed))
-            for policy in suite.flown_policies():
+            for policy in suite.flown_policies(point):
                 tasks.append({**base, "policy": policy, "id": f"{point.name}/{i:04d}-{policy}"})
     return tasks
 

@@ -142,12 +142,50 @@ def _localisation_metrics(prs: list[dict[str, Any]], seed: int) -> dict[str, tup
     return out
 
 
+def _column(rows: list[dict[str, Any]], name: str) -> np.ndarray:
+    return np.array([float(r[name]) for r in rows])
+
+
+def _world_point_metrics(prs: list[dict[str, Any]], expert: list[dict[str, Any]] | None,
+                         seed: int) -> dict[str, tuple]:
+    """Return the worlds suite's figures of one policy at one point (rows by scenario).
+
+    ``objective`` and ``reachable_missed`` are per-scenario means (t
+    interval); pooled over the scenarios with a percentile bootstrap:
+    ``below_floor_share`` (steps with the true SINR below Gamma_min over all
+    steps), ``objective_ratio_vs_expert`` (summed objective (5) over the
+    expert's), ``below_floor_excess_vs_expert`` (the share minus the
+    expert's: +0.01 is one step in a hundred more) and
+    ``false_detections_per_km`` (detections per km flown over the point's
+    jammer-free flights, where every detection is false; absent without any).
+    """
+    n = len(prs)
+    out = {m: _t_interval(_column(prs, m)) for m in ("objective", "reachable_missed")}
+    below, steps = _column(prs, "below_floor_steps"), _column(prs, "steps")
+    share = _pooled_fraction(below, steps)
+    out["below_floor_share"] = _bootstrap(share, n, seed + 31)
+    if expert is not None and expert is not prs:
+        out["objective_ratio_vs_expert"] = _bootstrap(
+            _ratio_of_sums(_column(prs, "objective"), _column(expert, "objective")), n, seed + 37)
+        share_e = _pooled_fraction(_column(expert, "below_floor_steps"),
+                                   _column(expert, "steps"))
+        out["below_floor_excess_vs_expert"] = _bootstrap(
+            lambda idx: share(idx) - share_e(idx), n, seed + 41)
+    free = _column(prs, "jammers") == 0
+    if free.any():
+        km = _column(prs, "path_length_m") / 1000.0
+        out["false_detections_per_km"] = _bootstrap(
+            _pooled_fraction(_column(prs, "detections") * free, km * free), n, seed + 43)
+    return out
+
+
 def summarise(rows: list[dict[str, Any]], suite: Suite) -> dict[str, Any]:
     """Per point and policy: mean and 95% interval of every metric; the suite's checks."""
     out, checks = [], []
     for k, point in enumerate(suite.points):
         pr = [r for r in rows if r["point"] == point.name]
-        per_policy = {p: [r for r in pr if r["policy"] == p] for p in suite.flown_policies()}
+        per_policy = {p: [r for r in pr if r["policy"] == p]
+                      for p in suite.flown_policies(point)}
         seeds = sorted({r["seed_index"] for r in pr})
         ref = per_policy[REFERENCE_POLICY]
         head = {"sweep": point.sweep, "point": point.name, "x": pr[0]["x"],
@@ -157,7 +195,7 @@ def summarise(rows: list[dict[str, Any]], suite: Suite) -> dict[str, Any]:
                 raise RuntimeError(f"point {point.name}: policy {p} misses scenarios")
             metrics: dict[str, tuple[float, float, float]] = {}
             for m, kind in _POINT_METRICS.items():
-                if kind != "mean":
+                if kind != "mean":  # pooled and world metrics are computed below
                     continue
                 values = np.array([float(r[m]) for r in prs])
                 if np.isnan(values).all():
@@ -186,10 +224,14 @@ def summarise(rows: list[dict[str, Any]], suite: Suite) -> dict[str, Any]:
                         _ratio_of_sums(i_p, i_ql), len(prs), seed + 11 + 10 * j)
             if p == "bai":
                 metrics.update(_localisation_metrics(prs, seed))
+            if point.world is not None:
+                metrics.update(_world_point_metrics(prs, per_policy.get("expert"), seed))
             for m, (mean, lo, hi) in metrics.items():
                 out.append({**head, "policy": p, "metric": m, "n": len(prs),
                             "mean": mean, "ci_low": lo, "ci_high": hi})
         for c in suite.checks:
+            if c.points is not None and point.name not in c.points:
+                continue
             hit = [o for o in out if o["point"] == point.name and o["policy"] == c.policy
                    and o["metric"] == c.metric]
             if not hit:
@@ -252,6 +294,18 @@ _MD_COLUMNS = (
     ("PPO complete", "ppo", "complete", ".2f"),
     ("DQN complete", "dqn", "complete", ".2f"),
 )
+# columns of summary.md added when a point draws from a world file (the worlds suite)
+_MD_WORLD_COLUMNS = (
+    ("expert complete", "expert", "complete", ".2f"),
+    ("bai complete", "bai", "complete", ".2f"),
+    ("expert reachable missed", "expert", "reachable_missed", ".2f"),
+    ("bai reachable missed", "bai", "reachable_missed", ".2f"),
+    ("obj. (5) bai / expert", "bai", "objective_ratio_vs_expert", ".3f"),
+    ("SINR<Gmin bai - expert", "bai", "below_floor_excess_vs_expert", "+.4f"),
+    ("spurious / flight", "bai", "n_spurious", ".2f"),
+    ("missed fraction", "bai", "loc_missed_fraction", ".2f"),
+    ("false det. / km (J = 0)", "bai", "false_detections_per_km", ".3f"),
+)
 
 
 def summary_markdown(summary_rows: list[dict[str, Any]], checks: list[dict[str, Any]],
@@ -262,7 +316,8 @@ def summary_markdown(summary_rows: list[dict[str, Any]], checks: list[dict[str, 
     target check are marked with a dagger.
     """
     policies = set(suite.flown_policies())
-    columns = [c for c in _MD_COLUMNS if c[1] in policies]
+    worlds = _MD_WORLD_COLUMNS if any(p.world is not None for p in suite.points) else ()
+    columns = [c for c in (*_MD_COLUMNS, *worlds) if c[1] in policies]
     failed = {(c["point"], c["policy"], c["metric"]) for c in checks
               if not c["passed"] and c.get("kind") != "target"}
     missed_target = {(c["point"], c["policy"], c["metric"]) for c in checks

@@ -6,7 +6,15 @@ evaluation's results rows and summary, ``benchmarks/bench_agent.py``,
 
 - a true jammer is **encountered** when the flown path came within its
   radius (:func:`encountered_jammers`; the same rule the jammer gate of the
-  channel applies, so an encountered jammer is one the UAV could observe);
+  channel applies, so an encountered jammer is one the UAV could observe).
+  In worlds beyond the paper's (:func:`flight_encounters`) the gate is the
+  channel's own at each step (a moving jammer where it was then, a
+  switching one only once on) and, under physical jamming, a jammer is
+  encountered when at some step its interference alone raised the
+  interference-plus-noise the UAV felt by 3 dB or more (it at least equals
+  the noise plus every other jammer's);
+- a moving jammer is scored against its position at the **end** of the
+  flight (where a tracker of it should be by then);
 - estimates are matched to true jammers **one-to-one**
   (:func:`match_estimates`, by :func:`scipy.optimize.linear_sum_assignment`
   on the distance): one estimate never serves two jammers;
@@ -43,6 +51,7 @@ __all__ = [
     "DEFAULT_GATE_RADII",
     "Matching",
     "encountered_jammers",
+    "flight_encounters",
     "match_estimates",
     "match_flight",
     "rmse",
@@ -50,6 +59,9 @@ __all__ = [
 ]
 
 DEFAULT_GATE_RADII = 2.0
+# a jammer "raises the felt interference by 3 dB" when it doubles the rest
+# (noise plus the other jammers): 10 log10(2) = 3.01 dB
+_RISE_FACTOR = 2.0
 
 
 def _points(value: Any, name: str) -> np.ndarray:
@@ -100,6 +112,59 @@ def encountered_jammers(trajectory: Any, true_xy: Any, radii_m: Any) -> np.ndarr
     if len(traj) == 0 or len(xy) == 0:
         return np.zeros(len(xy), dtype=bool)
     return cdist(xy, traj).min(axis=1) <= r
+
+
+def _is_static_paper_world(scenario: Any) -> bool:
+    jammers = scenario.jammers
+    return scenario.channel.jamming == "gated" and all(
+        tuple(j.velocity_mps) == (0.0, 0.0) and j.active_from_step == 0 for j in jammers)
+
+
+def flight_encounters(trajectory: Any, scenario: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Which of a scenario's jammers a flight encountered, and where they were at its end.
+
+    Parameters
+    ----------
+    trajectory : array_like of shape (T, 2)
+        The flown positions (m), one per time step from step 0.
+    scenario : Scenario
+        Its jammers and channel (jamming model, motion, switch-on steps).
+
+    Returns
+    -------
+    encountered : ndarray of bool, shape (J,)
+        Gated jamming: the channel's gate held at some step (position at that
+        step, active). Physical jamming: at some step the jammer's
+        interference was at least the noise plus every other jammer's (a
+        rise of 3 dB of what the UAV felt).
+    end_xy : ndarray of shape (J, 2)
+        Each jammer's position at the flight's last step.
+
+    Notes
+    -----
+    In the paper's world (gated, fixed, always on) this is
+    :func:`encountered_jammers` and the jammers' positions, exactly.
+    """
+    traj = _points(trajectory, "trajectory")
+    xy = np.array([j.position for j in scenario.jammers], dtype=np.float64).reshape(-1, 2)
+    if _is_static_paper_world(scenario):
+        radii = np.array([j.radius_m for j in scenario.jammers], dtype=np.float64)
+        return encountered_jammers(traj, xy, radii), xy
+    from gdbn.datasets.point_channel import PointChannel
+
+    channel = PointChannel(scenario)
+    enc = np.zeros(len(xy), dtype=bool)
+    physical = scenario.channel.jamming == "physical"
+    for t, (x, y) in enumerate(traj):
+        sample = channel.at(float(x), float(y), t)
+        if physical:
+            inter = sample.interference_w
+            rest = channel.noise_w + (inter.sum() - inter)
+            enc |= inter >= (_RISE_FACTOR - 1.0) * rest
+        else:
+            enc |= sample.jammed
+    end = channel.jammer_positions(max(len(traj) - 1, 0)) if len(xy) else xy
+    return enc, end
 
 
 @dataclass(frozen=True)
@@ -227,8 +292,20 @@ def match_estimates(
     return Matching(estimate_of=estimate_of, error_m=error, encountered=enc, spurious=spurious)
 
 
+def _true_jammers(trajectory: Any, jammers: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return (xy, radii, encountered) of the true jammers, from a Scenario or a jammer list."""
+    if hasattr(jammers, "channel") and hasattr(jammers, "jammers"):  # a Scenario
+        enc, xy = flight_encounters(trajectory, jammers)
+        jammers = jammers.jammers
+        r = np.array([j.radius_m for j in jammers], dtype=np.float64)
+        return xy, r, enc
+    xy = np.array([j.position for j in jammers], dtype=np.float64).reshape(-1, 2)
+    r = np.array([j.radius_m for j in jammers], dtype=np.float64)
+    return xy, r, encountered_jammers(trajectory, xy, r)
+
+
 def match_flight(
-    trajectory: Any, jammers: Sequence[Any], estimates_xy: Any, *,
+    trajectory: Any, jammers: Any, estimates_xy: Any, *,
     gate_radii: float = DEFAULT_GATE_RADII,
 ) -> Matching:
     """Match a flight's estimates to a scenario's jammers (encountered by the flown path).
@@ -237,8 +314,11 @@ def match_flight(
     ----------
     trajectory : array_like of shape (T, 2)
         The flown positions (m).
-    jammers : sequence of Jammer
-        The scenario's true jammers (``position``, ``radius_m``).
+    jammers : sequence of Jammer, or Scenario
+        The scenario's true jammers (``position``, ``radius_m``), or the
+        scenario itself: then the encounters follow its world
+        (:func:`flight_encounters`) and moving jammers are matched at their
+        end-of-flight positions.
     estimates_xy : array_like of shape (E, 2)
         Estimated positions (m), e.g. ``[e.position for e in record.jammer_estimates]``.
     gate_radii : float
@@ -248,14 +328,12 @@ def match_flight(
     -------
     Matching
     """
-    xy = np.array([j.position for j in jammers], dtype=np.float64).reshape(-1, 2)
-    r = np.array([j.radius_m for j in jammers], dtype=np.float64)
-    enc = encountered_jammers(trajectory, xy, r)
+    xy, r, enc = _true_jammers(trajectory, jammers)
     return match_estimates(xy, r, estimates_xy, encountered=enc, gate_radii=gate_radii)
 
 
 def score_flight(
-    record: Any, jammers: Sequence[Any], *, gate_radii: float = DEFAULT_GATE_RADII
+    record: Any, jammers: Any, *, gate_radii: float = DEFAULT_GATE_RADII
 ) -> dict[str, Any]:
     """Every localisation figure of one flight, from its run record and the true jammers.
 
@@ -265,17 +343,19 @@ def score_flight(
         The flight: ``trajectory``, ``jammer_estimates`` (theta*), and for
         the agent ``extra["jammer_posterior_means"]`` and the particles of
         ``extra["posterior"]`` (one tracker per estimate, in order).
-    jammers : sequence of Jammer
-        The scenario's true jammers.
+    jammers : sequence of Jammer, or Scenario
+        The scenario's true jammers, or the scenario (see :func:`match_flight`:
+        its world's encounters, end-of-flight positions).
     gate_radii : float
         See :func:`match_estimates`.
 
     Returns
     -------
     dict
-        ``matching`` (:class:`Matching` of theta*); ``error_mean_m`` (J,):
-        distance of the matched tracker's posterior mean (NaN unmatched or
-        not recorded); and, when the record carries the particles,
+        ``true_xy`` (J, 2): the positions scored against; ``matching``
+        (:class:`Matching` of theta*); ``error_mean_m`` (J,): distance of the
+        matched tracker's posterior mean (NaN unmatched or not recorded);
+        and, when the record carries the particles,
         :func:`~gdbn.inference.posterior_region.flight_calibration`'s
         ``spread_m``, ``covered``, ``spread_rms_m``, ``coverage``,
         ``n_covered`` (NaN / None without them); ``posterior_paired``,
@@ -284,15 +364,16 @@ def score_flight(
     """
     est = np.array([e.position for e in record.jammer_estimates],
                    dtype=np.float64).reshape(-1, 2)
-    m = match_flight(record.trajectory, jammers, est, gate_radii=gate_radii)
-    true_xy = np.array([j.position for j in jammers], dtype=np.float64).reshape(-1, 2)
+    true_xy, radii, enc = _true_jammers(record.trajectory, jammers)
+    m = match_estimates(true_xy, radii, est, encountered=enc, gate_radii=gate_radii)
     means = np.array((record.extra or {}).get("jammer_posterior_means", []),
                      dtype=np.float64).reshape(-1, 2)
     error_mean = np.full(len(true_xy), math.nan)
     for j, k in enumerate(m.estimate_of):
         if k >= 0 and len(means) == len(est):  # one mean per estimate, in order
             error_mean[j] = float(np.hypot(*(means[k] - true_xy[j])))
-    out: dict[str, Any] = {"matching": m, "error_mean_m": error_mean, "posterior_paired": True}
+    out: dict[str, Any] = {"matching": m, "error_mean_m": error_mean, "posterior_paired": True,
+                           "true_xy": true_xy}
     trackers = (record.posterior_trackers() if len(est) and (record.extra or {}).get("posterior")
                 else None)  # checked: a malformed posterior is refused naming its field
     if trackers is not None and len(trackers) == len(est):

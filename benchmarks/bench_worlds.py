@@ -1,0 +1,159 @@
+"""Beyond the paper's world: `gdbn evaluate --suite worlds`, each point flown by its world's model.
+
+Per world file of the suite (worlds/physical, moving, switching, mixed,
+dynamic .toml) the world model is trained the way a user would: ``gdbn
+generate --world FILE --missions K`` (K = 1000, N = 10, J = 3, dataset seed
+0) then ``gdbn train``. With ``--rl-timesteps T`` (default 0: no learned
+deep-RL columns) a PPO and a DQN bundle are trained per world too (``gdbn
+rl train --algo ppo|dqn --world FILE --timesteps T``, N = 10, J = 3). Then
+``gdbn evaluate --suite worlds --workers 2`` runs in a fresh process with
+``--model POINT=DIR`` for every point (the jammer-free point of a world
+flies that world's model); expert, active inference (bai), Q-learning on
+the jammer prior, the jammer-unaware reference (and PPO, DQN) on 5 points
+x 20 seeds, plus the 5 jammer-free points flown by bai. It prints the
+per-point table (the suite's checked figures) and the missed checks, like
+``benchmarks/bench_evaluate.py``. Outputs stay in ``out/bench/worlds``.
+
+``python -m benchmarks.bench_worlds --quick`` proves the wiring: K = 30
+missions per world, 2 seeds per point, 100 particles (a few minutes on two
+cores); its figures mean nothing.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+from gdbn.inference.evaluation_suite import SUITE_DIR
+
+OUT = Path("out/bench/worlds")
+SUITE = SUITE_DIR / "worlds.toml"
+# the figures the table shows: the suite's checked metrics and the interference
+TABLE_METRICS = (
+    "total_interference_w", "interference_reduction_pooled", "objective_ratio_vs_expert",
+    "below_floor_excess_vs_expert", "time_ratio_vs_expert", "complete", "reachable_missed",
+    "loc_rmse_m", "loc_missed_fraction", "n_spurious", "false_detections_per_km",
+    "interference_ratio_vs_ppo", "interference_ratio_vs_dqn",
+)
+
+
+def _gdbn(*args: str) -> float:
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "gdbn.cli", *args], check=True)
+    return time.perf_counter() - t0
+
+
+def _worlds(suite: dict) -> dict[str, Path]:
+    """Map each world's name (its file's stem) to its file, in the suite's order."""
+    out: dict[str, Path] = {}
+    for point in suite["points"]:
+        path = (SUITE.parent / point["world"]).resolve()
+        out.setdefault(path.stem, path)
+    return out
+
+
+def _derived_suite(suite: dict, root: Path, quick: bool, rl: dict[str, dict[str, str]]) -> Path:
+    """Write the suite actually flown: absolute world paths, quick sizes, the RL bundles."""
+    import tomli_w
+
+    data = json.loads(json.dumps(suite))  # a deep copy
+    for point in data["points"]:
+        point["world"] = str((SUITE.parent / point["world"]).resolve())
+        world = Path(point["world"]).stem
+        if rl.get(world) and "policies" not in point:
+            data.setdefault("rl_points", {})[point["name"]] = rl[world]
+    if rl:
+        data["policies"] = [*data["policies"], "ppo", "dqn"]
+    if quick:
+        data["seeds_per_point"] = 2
+        data["agent"]["n_particles"] = 100
+    path = root / "worlds.toml"
+    path.write_text(tomli_w.dumps(data))
+    return path
+
+
+def _train(world: str, path: Path, root: Path, missions: int, rl_timesteps: int) -> dict:
+    """Generate and train one world's model (and its PPO/DQN); return paths and seconds."""
+    wdir = root / world
+    gen_s = _gdbn("generate", "--world", str(path), "--missions", str(missions),
+                  "--regions", "10", "--jammers", "3", "--seed", "0", "--workers", "2",
+                  "--no-progress", "--out", str(wdir / "data"))
+    train_s = _gdbn("train", "--data", str(wdir / "data"), "--out", str(wdir / "model"),
+                    "--no-progress")
+    shutil.rmtree(wdir / "data")  # the demonstrations; the model stays
+    out = {"model": str(wdir / "model"), "generate_seconds": round(gen_s, 1),
+           "train_seconds": round(train_s, 1), "rl": {}}
+    if rl_timesteps > 0:
+        t0 = time.perf_counter()
+        jobs = {algo: subprocess.Popen(
+            [sys.executable, "-m", "gdbn.cli", "rl", "train", "--algo", algo, "--world",
+             str(path), "--timesteps", str(rl_timesteps), "--seed", "0", "--regions", "10",
+             "--jammers", "3", "--out", str(wdir / f"rl-{algo}"), "--no-progress"])
+            for algo in ("ppo", "dqn")}
+        for algo, job in jobs.items():
+            if job.wait() != 0:
+                raise RuntimeError(f"gdbn rl train failed: {job.args}")
+            out["rl"][algo] = str(wdir / f"rl-{algo}")
+        out["rl_train_seconds"] = round(time.perf_counter() - t0, 1)
+    return out
+
+
+def run(quick: bool = False, rl_timesteps: int = 0) -> dict:
+    """Train every world's model, fly the worlds suite, return its table and missed checks."""
+    suite = tomllib.loads(SUITE.read_text(encoding="utf-8"))
+    missions = 30 if quick else 1000
+    root = OUT / ("quick" if quick else "full")
+    shutil.rmtree(root, ignore_errors=True)
+    root.mkdir(parents=True)
+    trained = {w: _train(w, p, root, missions, rl_timesteps) for w, p in _worlds(suite).items()}
+    suite_file = _derived_suite(suite, root, quick, {w: t["rl"] for w, t in trained.items()})
+    model_args = []
+    for point in suite["points"]:
+        model = trained[Path(point["world"]).stem]["model"]
+        model_args += ["--model", f"{point['name']}={model}"]
+    eval_s = _gdbn("evaluate", "--suite", str(suite_file), *model_args, "--out",
+                   str(root / "results"), "--workers", "2", "--no-progress")
+    summary = json.loads((root / "results" / "summary.json").read_text())
+    table: dict[str, dict] = {}
+    for r in summary["points"]:
+        if r["metric"] in TABLE_METRICS:
+            table.setdefault(r["point"], {})[f"{r['policy']}.{r['metric']}"] = r["mean"]
+    missed = [c for c in summary["checks"] if not c["passed"]]
+    return {
+        "suite": "worlds",
+        "quick": quick,
+        "train_missions": missions,
+        "training": trained,
+        "evaluate_seconds": round(eval_s, 1),
+        "checks_passed": len(summary["checks"]) - len(missed),
+        "checks_total": len(summary["checks"]),
+        "missed_checks": [
+            f"{c['point']} {c['policy']} {c['metric']} {c['op']} {c['target']}"
+            f"{' (target)' if c['kind'] == 'target' else ''}: {c['value']:.4g}" for c in missed
+        ],
+        "per_point": table,
+        "outputs": str(root / "results"),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the benchmark and print its JSON report."""
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--quick", action="store_true",
+                        help="30 missions per world, 2 seeds per point: the wiring only")
+    parser.add_argument("--rl-timesteps", type=int, default=0,
+                        help="train PPO and DQN per world with this budget (0: no RL columns)")
+    args = parser.parse_args(argv)
+    print(json.dumps(run(args.quick, args.rl_timesteps), indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
