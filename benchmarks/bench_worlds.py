@@ -12,7 +12,9 @@ flies that world's model); expert, active inference (bai), Q-learning on
 the jammer prior, the jammer-unaware reference (and PPO, DQN) on 5 points
 x 20 seeds, plus the 5 jammer-free points flown by bai. It prints the
 per-point table (the suite's checked figures) and the missed checks, like
-``benchmarks/bench_evaluate.py``. Outputs stay in ``out/bench/worlds``.
+``benchmarks/bench_evaluate.py``. Outputs stay in ``out/bench/worlds``. A
+world whose ``gdbn generate`` or ``gdbn train`` fails is reported with its
+error (``worlds_not_flown``) and its points are left out; the others fly.
 
 ``python -m benchmarks.bench_worlds --quick`` proves the wiring: K = 30
 missions per world, 2 seeds per point, 100 particles (a few minutes on two
@@ -48,6 +50,23 @@ def _gdbn(*args: str) -> float:
     return time.perf_counter() - t0
 
 
+class TrainingFailed(RuntimeError):
+    """A world whose model could not be trained (its points are left out and reported)."""
+
+
+def _gdbn_job(*args: str) -> float:
+    """Run a generate/train step; raise TrainingFailed with its last error line."""
+    t0 = time.perf_counter()
+    done = subprocess.run([sys.executable, "-m", "gdbn.cli", *args], stderr=subprocess.PIPE,
+                          text=True)
+    sys.stderr.write(done.stderr)
+    if done.returncode != 0:
+        lines = [ln for ln in done.stderr.splitlines() if ln.strip()]
+        raise TrainingFailed(f"gdbn {args[0]} exited {done.returncode}: "
+                             f"{lines[-1] if lines else '(no message)'}")
+    return time.perf_counter() - t0
+
+
 def _worlds(suite: dict) -> dict[str, Path]:
     """Map each world's name (its file's stem) to its file, in the suite's order."""
     out: dict[str, Path] = {}
@@ -57,11 +76,28 @@ def _worlds(suite: dict) -> dict[str, Path]:
     return out
 
 
-def _derived_suite(suite: dict, root: Path, quick: bool, rl: dict[str, dict[str, str]]) -> Path:
-    """Write the suite actually flown: absolute world paths, quick sizes, the RL bundles."""
+def _derived_suite(suite: dict, root: Path, quick: bool, rl: dict[str, dict[str, str]],
+                   failed: set[str]) -> Path:
+    """Write the suite actually flown: absolute world paths, quick sizes, the RL bundles.
+
+    The points of a world in ``failed`` (no model) are left out, with their
+    checks and the episode if it was one of them.
+    """
     import tomli_w
 
     data = json.loads(json.dumps(suite))  # a deep copy
+    data["points"] = [p for p in data["points"] if Path(p["world"]).stem not in failed]
+    kept = {p["name"] for p in data["points"]}
+    if data.get("episode", {}).get("point") not in kept:
+        data.pop("episode", None)
+    checks = []
+    for check in data.get("checks", []):
+        if "points" in check:
+            check["points"] = [p for p in check["points"] if p in kept]
+            if not check["points"]:
+                continue
+        checks.append(check)
+    data["checks"] = checks
     for point in data["points"]:
         point["world"] = str((SUITE.parent / point["world"]).resolve())
         world = Path(point["world"]).stem
@@ -80,10 +116,10 @@ def _derived_suite(suite: dict, root: Path, quick: bool, rl: dict[str, dict[str,
 def _train(world: str, path: Path, root: Path, missions: int, rl_timesteps: int) -> dict:
     """Generate and train one world's model (and its PPO/DQN); return paths and seconds."""
     wdir = root / world
-    gen_s = _gdbn("generate", "--world", str(path), "--missions", str(missions),
+    gen_s = _gdbn_job("generate", "--world", str(path), "--missions", str(missions),
                   "--regions", "10", "--jammers", "3", "--seed", "0", "--workers", "2",
                   "--no-progress", "--out", str(wdir / "data"))
-    train_s = _gdbn("train", "--data", str(wdir / "data"), "--out", str(wdir / "model"),
+    train_s = _gdbn_job("train", "--data", str(wdir / "data"), "--out", str(wdir / "model"),
                     "--no-progress")
     shutil.rmtree(wdir / "data")  # the demonstrations; the model stays
     out = {"model": str(wdir / "model"), "generate_seconds": round(gen_s, 1),
@@ -110,12 +146,20 @@ def run(quick: bool = False, rl_timesteps: int = 0) -> dict:
     root = OUT / ("quick" if quick else "full")
     shutil.rmtree(root, ignore_errors=True)
     root.mkdir(parents=True)
-    trained = {w: _train(w, p, root, missions, rl_timesteps) for w, p in _worlds(suite).items()}
-    suite_file = _derived_suite(suite, root, quick, {w: t["rl"] for w, t in trained.items()})
+    trained: dict[str, dict] = {}
+    for world, path in _worlds(suite).items():
+        try:
+            trained[world] = _train(world, path, root, missions, rl_timesteps)
+        except TrainingFailed as exc:  # reported; the other worlds still fly
+            trained[world] = {"error": str(exc), "rl": {}}
+    failed = {w for w, t in trained.items() if "error" in t}
+    suite_file = _derived_suite(suite, root, quick, {w: t["rl"] for w, t in trained.items()},
+                                failed)
     model_args = []
     for point in suite["points"]:
-        model = trained[Path(point["world"]).stem]["model"]
-        model_args += ["--model", f"{point['name']}={model}"]
+        world = Path(point["world"]).stem
+        if world not in failed:
+            model_args += ["--model", f"{point['name']}={trained[world]['model']}"]
     eval_s = _gdbn("evaluate", "--suite", str(suite_file), *model_args, "--out",
                    str(root / "results"), "--workers", "2", "--no-progress")
     summary = json.loads((root / "results" / "summary.json").read_text())
@@ -129,6 +173,7 @@ def run(quick: bool = False, rl_timesteps: int = 0) -> dict:
         "quick": quick,
         "train_missions": missions,
         "training": trained,
+        "worlds_not_flown": {w: trained[w]["error"] for w in sorted(failed)},
         "evaluate_seconds": round(eval_s, 1),
         "checks_passed": len(summary["checks"]) - len(missed),
         "checks_total": len(summary["checks"]),

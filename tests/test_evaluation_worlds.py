@@ -336,3 +336,34 @@ def test_a_tiny_worlds_suite_flies_each_point_with_its_own_model(world_models, t
                             "--model", f"switching={world_models['moving']}",
                             "--allow-world-mismatch"])
     assert r.exit_code == 2 and "another configuration" in r.output
+
+
+def test_each_point_flies_its_own_ppo_bundle(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from gdbn.inference.evaluation_models import resolve_rl
+
+    for seed in (1, 2):  # two tiny bundles: the plumbing, not the learning
+        r = runner.invoke(app, ["rl", "train", "--algo", "ppo", "--timesteps", "300", "--seed",
+                                str(seed), "--regions", "4", "--jammers", "1", "--max-regions",
+                                "5", "--out", str(tmp_path / f"ppo{seed}"), "--no-progress"])
+        assert r.exit_code == 0, r.output
+    text = HEAD.replace('["expert", "bai"]', '["expert", "ppo"]') + _point("a") + _point("b")
+    # point b without a bundle of its own, and no [rl] nor --rl-model: refused
+    lone = _suite(tmp_path, text + f'\n[rl_points.a]\nppo = "{tmp_path / "ppo1"}"\n')
+    with pytest.raises(EvaluationError, match="--rl-model: required"):
+        resolve_rl(load_suite(lone))
+    path = _suite(tmp_path, text + f'\n[rl_points.a]\nppo = "{tmp_path / "ppo1"}"\n'
+                  f'\n[rl_points.b]\nppo = "{tmp_path / "ppo2"}"\n')
+    wide, per_point = resolve_rl(load_suite(path))
+    assert wide == {} and {k: v["ppo"]["dir"] for k, v in per_point.items()} == {
+        "a": str((tmp_path / "ppo1").resolve()), "b": str((tmp_path / "ppo2").resolve())}
+    out = tmp_path / "out"
+    r = runner.invoke(app, ["evaluate", "--suite", str(path), "--out", str(out),
+                            "--workers", "1", "--no-progress"])
+    assert r.exit_code == 0, r.output
+    state = json.loads((out / "evaluation.json").read_text())
+    assert {k: v["ppo"]["dir"] for k, v in state["rl_point_models"].items()} == {
+        k: v["ppo"]["dir"] for k, v in per_point.items()}
+    assert set(state["config"]["rl_points_manifest_sha256"]) == {"a", "b"}
+    rows = pq.read_table(out / "results.parquet").to_pylist()
+    assert sum(r["policy"] == "ppo" for r in rows) == 4
