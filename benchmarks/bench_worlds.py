@@ -103,7 +103,7 @@ def _derived_suite(suite: dict, root: Path, quick: bool, rl: dict[str, dict[str,
         world = Path(point["world"]).stem
         if rl.get(world) and "policies" not in point:
             data.setdefault("rl_points", {})[point["name"]] = rl[world]
-    if rl:
+    if any(rl.values()):  # bundles were trained (--rl-timesteps > 0)
         data["policies"] = [*data["policies"], "ppo", "dqn"]
     if quick:
         data["seeds_per_point"] = 2

@@ -367,3 +367,26 @@ def test_each_point_flies_its_own_ppo_bundle(tmp_path):
     assert set(state["config"]["rl_points_manifest_sha256"]) == {"a", "b"}
     rows = pq.read_table(out / "results.parquet").to_pylist()
     assert sum(r["policy"] == "ppo" for r in rows) == 4
+
+
+def test_the_benchmark_s_suite_leaves_out_the_worlds_it_could_not_train(tmp_path):
+    import tomllib
+
+    from benchmarks.bench_worlds import SUITE, _derived_suite
+
+    suite = tomllib.loads(SUITE.read_text())
+    path = _derived_suite(suite, tmp_path, True, {"moving": {"ppo": "/m/ppo", "dqn": "/m/dqn"}},
+                          failed={"physical"})
+    derived = load_suite(path)
+    names = [p.name for p in derived.points]
+    assert "physical" not in names and "physical-free" not in names and len(names) == 8
+    assert all(suite_world.is_absolute() for suite_world in map(derived.world_path,
+                                                                derived.points))
+    assert derived.seeds_per_point == 2 and derived.agent.n_particles == 100
+    # the physical-only checks went with their point; the others stay
+    assert not any(c.metric == "objective_ratio_vs_expert" for c in derived.checks)
+    assert len(derived.checks) == len(suite["checks"]) - 3
+    # the PPO/DQN columns fly where a world has bundles (not at its jammer-free twin)
+    assert derived.policies[-2:] == ["ppo", "dqn"] and set(derived.rl_points) == {"moving"}
+    no_rl = load_suite(_derived_suite(suite, tmp_path, False, {"moving": {}}, failed=set()))
+    assert "ppo" not in no_rl.policies and no_rl.seeds_per_point == 20
