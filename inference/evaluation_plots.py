@@ -4,8 +4,11 @@ This module owns the pictures ``gdbn evaluate`` leaves in ``figures/``: for
 every sweep, total interference and completion time against the sweep's
 variable with 95% intervals for every policy (Figs. 4 and 5); for every sweep
 the agent flew, localisation (estimate offsets from the true jammers, RMSE
-and the number of estimated jammers, Fig. 6); and the suite's episode in the
-style of Fig. 3. Every file is written atomically.
+and the number of estimated jammers, Fig. 6); the suite's episode in the
+style of Fig. 3; and, for a suite whose points draw from world files, one
+panel per checked figure of the worlds suite (the agent's value and 95%
+interval per point, beside the suite's thresholds). Every file is written
+atomically.
 """
 
 from __future__ import annotations
@@ -71,10 +74,53 @@ def draw_all(root: Path, table: list[dict], summary: list[dict], suite: Any) -> 
         paths.append(_interference_time(figdir, summary, sweep, policies))
         if "bai" in policies:
             paths.append(_localisation(figdir, table, summary, sweep))
+    if "bai" in policies and any(p.world is not None for p in suite.points):
+        paths.append(_world_checks(figdir, summary, suite))
     episode = _episode(root, figdir, suite)
     if episode is not None:
         paths.append(episode)
     return paths
+
+
+# (metric, title) of the worlds figure: the agent's figures the worlds suite checks
+_WORLD_PANELS = (
+    ("interference_reduction_pooled", "interference reduction vs unaware"),
+    ("objective_ratio_vs_expert", "objective (5) / expert's"),
+    ("below_floor_excess_vs_expert", "steps SINR < Gamma_min, minus expert's"),
+    ("time_ratio_vs_expert", "completion time / expert's"),
+    ("loc_rmse_m", "localisation RMSE (m)"),
+    ("n_spurious", "spurious estimates per flight"),
+    ("loc_missed_fraction", "encountered jammers missed"),
+    ("false_detections_per_km", "false detections per km (J = 0)"),
+)
+
+
+def _world_checks(figdir: Path, summary: list[dict], suite: Any) -> Path:
+    """Bars of the agent's checked figures per point, with the suite's thresholds."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 4, figsize=(17, 7.5), dpi=110)
+    names = [p.name for p in suite.points]
+    for ax, (metric, title) in zip(axes.flat, _WORLD_PANELS, strict=True):
+        rows = {r["point"]: r for r in summary if r["policy"] == "bai" and r["metric"] == metric}
+        shown = [n for n in names if n in rows and math.isfinite(rows[n]["mean"])]
+        m = np.array([rows[n]["mean"] for n in shown], dtype=float)
+        lo = np.array([rows[n]["ci_low"] for n in shown], dtype=float)
+        hi = np.array([rows[n]["ci_high"] for n in shown], dtype=float)
+        err = np.vstack([np.where(np.isfinite(lo), m - lo, 0.0),
+                         np.where(np.isfinite(hi), hi - m, 0.0)])
+        ax.bar(range(len(shown)), m, yerr=err, color=STYLE["bai"]["color"], alpha=0.8,
+               capsize=3)
+        for c in suite.checks:
+            if c.policy == "bai" and c.metric == metric:
+                ax.axhline(c.value, color="red", lw=1, ls=":" if c.target else "--")
+        ax.set_xticks(range(len(shown)), shown, rotation=45, ha="right", fontsize=7)
+        ax.set_title(title, fontsize=9)
+        ax.grid(alpha=0.3, axis="y")
+    fig.suptitle("worlds: the agent's checked figures per point, mean and 95% interval "
+                 "(red: requirement dashed, target dotted)")
+    fig.tight_layout()
+    return _save(fig, figdir / "worlds_checks.png")
 
 
 def _interference_time(figdir: Path, summary: list[dict], sweep: str, policies: list[str]) -> Path:

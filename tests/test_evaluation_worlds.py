@@ -328,6 +328,7 @@ def test_a_tiny_worlds_suite_flies_each_point_with_its_own_model(world_models, t
     assert set(state["model_dir"]) == {"moving", "switching", "moving-free"}
     assert state["model_dir"]["switching"] == str(world_models["switching"].resolve())
     assert "obj. (5) bai / expert" in (out / "summary.md").read_text()
+    assert (out / "figures" / "worlds_checks.png").stat().st_size > 0
     # rerun: everything resumes from disk; another model at one point is another evaluation
     r = runner.invoke(app, args)
     assert r.exit_code == 0 and "0 flown" in r.output, r.output
