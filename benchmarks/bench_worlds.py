@@ -46,7 +46,7 @@ TABLE_METRICS = (
 
 def _gdbn(*args: str) -> float:
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "gdbn.cli", *args], check=True)
+    subprocess.run([sys.executable, "-m", "gdbn.cli", *args], check=True, stdout=sys.stderr)
     return time.perf_counter() - t0
 
 
@@ -57,8 +57,9 @@ class TrainingFailed(RuntimeError):
 def _gdbn_job(*args: str) -> float:
     """Run a generate/train step; raise TrainingFailed with its last error line."""
     t0 = time.perf_counter()
-    done = subprocess.run([sys.executable, "-m", "gdbn.cli", *args], stderr=subprocess.PIPE,
-                          text=True)
+    # the commands' own reports go to stderr: stdout holds this benchmark's report only
+    done = subprocess.run([sys.executable, "-m", "gdbn.cli", *args], stdout=sys.stderr,
+                          stderr=subprocess.PIPE, text=True)
     sys.stderr.write(done.stderr)
     if done.returncode != 0:
         lines = [ln for ln in done.stderr.splitlines() if ln.strip()]
@@ -129,7 +130,8 @@ def _train(world: str, path: Path, root: Path, missions: int, rl_timesteps: int)
         jobs = {algo: subprocess.Popen(
             [sys.executable, "-m", "gdbn.cli", "rl", "train", "--algo", algo, "--world",
              str(path), "--timesteps", str(rl_timesteps), "--seed", "0", "--regions", "10",
-             "--jammers", "3", "--out", str(wdir / f"rl-{algo}"), "--no-progress"])
+             "--jammers", "3", "--out", str(wdir / f"rl-{algo}"), "--no-progress"],
+            stdout=sys.stderr)
             for algo in ("ppo", "dqn")}
         for algo, job in jobs.items():
             if job.wait() != 0:
@@ -182,6 +184,7 @@ def run(quick: bool = False, rl_timesteps: int = 0) -> dict:
             f"{' (target)' if c['kind'] == 'target' else ''}: {c['value']:.4g}" for c in missed
         ],
         "per_point": table,
+        "summary_md": str(root / "results" / "summary.md"),
         "outputs": str(root / "results"),
     }
 

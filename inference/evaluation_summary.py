@@ -323,6 +323,8 @@ def summary_markdown(summary_rows: list[dict[str, Any]], checks: list[dict[str, 
     missed_target = {(c["point"], c["policy"], c["metric"]) for c in checks
                      if not c["passed"] and c.get("kind") == "target"}
     value = {(r["point"], r["policy"], r["metric"]): r["mean"] for r in summary_rows}
+    if worlds:  # a worlds table drops the columns no point has (the paper's keeps its own)
+        columns = [c for c in columns if any(k[1:] == c[1:3] for k in value)]
     head = ["point", "N", "J", *[c[0] for c in columns]]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for point in suite.points:
