@@ -17,8 +17,9 @@ world whose ``gdbn generate`` or ``gdbn train`` fails is reported with its
 error (``worlds_not_flown``) and its points are left out; the others fly.
 
 ``python -m benchmarks.bench_worlds --quick`` proves the wiring: K = 30
-missions per world, 2 seeds per point, 100 particles (a few minutes on two
-cores); its figures mean nothing.
+missions per world (150 for the physical world, whose signal dictionary
+cannot calibrate on fewer), 2 seeds per point, 100 particles (about 15
+minutes on two busy cores); its figures mean nothing.
 """
 
 from __future__ import annotations
@@ -34,6 +35,12 @@ from pathlib import Path
 from gdbn.inference.evaluation_suite import SUITE_DIR
 
 OUT = Path("out/bench/worlds")
+QUICK_MISSIONS = 30
+# The signal dictionary calibrates on held-out H1 streams that never enter a
+# jammer's radius; under physical jamming (150 m radii) 2 of 30 are, so 6
+# calibration missions of 30 often hold none (`gdbn train` refuses). 150
+# missions train (measured: dataset seed 0, 1m45 for generate + train).
+QUICK_MISSIONS_BY_WORLD = {"physical": 150}
 SUITE = SUITE_DIR / "worlds.toml"
 # the figures the table shows: the suite's checked metrics and the interference
 TABLE_METRICS = (
@@ -144,14 +151,15 @@ def _train(world: str, path: Path, root: Path, missions: int, rl_timesteps: int)
 def run(quick: bool = False, rl_timesteps: int = 0) -> dict:
     """Train every world's model, fly the worlds suite, return its table and missed checks."""
     suite = tomllib.loads(SUITE.read_text(encoding="utf-8"))
-    missions = 30 if quick else 1000
+    missions = QUICK_MISSIONS if quick else 1000
     root = OUT / ("quick" if quick else "full")
     shutil.rmtree(root, ignore_errors=True)
     root.mkdir(parents=True)
     trained: dict[str, dict] = {}
     for world, path in _worlds(suite).items():
         try:
-            trained[world] = _train(world, path, root, missions, rl_timesteps)
+            k = QUICK_MISSIONS_BY_WORLD.get(world, missions) if quick else missions
+            trained[world] = _train(world, path, root, k, rl_timesteps)
         except TrainingFailed as exc:  # reported; the other worlds still fly
             trained[world] = {"error": str(exc), "rl": {}}
     failed = {w for w, t in trained.items() if "error" in t}
