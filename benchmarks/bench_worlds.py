@@ -130,7 +130,8 @@ def _train(world: str, path: Path, root: Path, missions: int, rl_timesteps: int)
     train_s = _gdbn_job("train", "--data", str(wdir / "data"), "--out", str(wdir / "model"),
                     "--no-progress")
     shutil.rmtree(wdir / "data")  # the demonstrations; the model stays
-    out = {"model": str(wdir / "model"), "generate_seconds": round(gen_s, 1),
+    out = {"model": str(wdir / "model"), "missions": missions,
+           "generate_seconds": round(gen_s, 1),
            "train_seconds": round(train_s, 1), "rl": {}}
     if rl_timesteps > 0:
         t0 = time.perf_counter()
