@@ -1,7 +1,9 @@
 """Results tables of an evaluation: one row per flight, its parquet schema, the ratios.
 
 This module owns the table ``results.parquet`` holds: :func:`_row` (every
-metric of a run record; per true jammer whether the path encountered it, its
+metric of a run record; per true jammer its position (``jammer_true_x/y``:
+at the end of the flight for a moving jammer), whether the path encountered
+it (by its world's rule), its
 one-to-one matched estimate (``-1`` for none), the error, the matched
 tracker's spread and whether its 90% region holds the truth, all from
 :func:`gdbn.inference.matching.score_flight`; and the cost of in-situ
