@@ -332,8 +332,8 @@ def evaluate(
     figures : bool
         Draw the figures.
     rl_models : dict, optional
-        ``{"ppo": DIR, "dqn": DIR}`` (``gdbn rl train`` bundles) over the
-        suite's ``[rl]``; a flown ``ppo``/``dqn`` without one is refused.
+        ``{"ppo": DIR, "POINT:dqn": DIR}`` (``gdbn rl train`` bundles) over
+        ``[rl]`` / ``[rl_points]``; a flown ppo/dqn without one is refused.
     point_models : dict, optional
         ``{point: DIR}`` (``--model POINT=DIR``), over ``[models]`` and ``model_dir``.
 

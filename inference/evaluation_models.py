@@ -194,7 +194,9 @@ def resolve_rl(
         ``[rl]`` (policy -> DIR, every point) and ``[rl_points.POINT]``
         (policy -> DIR, that point, over ``[rl]``); relative to the suite's folder.
     rl_models : dict, optional
-        ``--rl-model POLICY=DIR``, over ``[rl]``.
+        ``--rl-model POLICY=DIR`` (key ``POLICY``, over ``[rl]``) and
+        ``--rl-model POINT:POLICY=DIR`` (key ``"POINT:POLICY"``, over
+        ``[rl_points.POINT]``).
 
     Returns
     -------
@@ -206,7 +208,8 @@ def resolve_rl(
     Raises
     ------
     EvaluationError
-        A learned policy flown at a point without any bundle, or a bad bundle.
+        A learned policy flown at a point without any bundle, a ``POINT:`` key
+    naming an unknown point, or a bad bundle.
     """
     from types import SimpleNamespace
 
@@ -218,13 +221,23 @@ def resolve_rl(
         return {}, {}
     from gdbn.inference.rl.suite import resolve_rl_bundles
 
+    wide_given = {k: v for k, v in (rl_models or {}).items() if ":" not in k}
+    tables = {name: {q: Path(suite.base_dir) / d for q, d in table.items()}
+              for name, table in suite.rl_points.items()}
+    for key, directory in (rl_models or {}).items():
+        if ":" in key:
+            name, _, policy = key.rpartition(":")
+            if name not in flown:
+                raise EvaluationError(f"--rl-model: {key!r} names unknown point {name!r}; "
+                                      f"expected one of {list(flown)}")
+            tables.setdefault(name, {})[policy] = Path(directory)
     per_point = {}
-    for name, table in suite.rl_points.items():
-        given = {q: Path(suite.base_dir) / d for q, d in table.items() if q in flown[name]}
+    for name, table in tables.items():
+        given = {q: d for q, d in table.items() if q in flown[name]}
         if given:
             view = SimpleNamespace(policies=list(given), rl={}, base_dir=suite.base_dir)
             per_point[name] = resolve_rl_bundles(view, given)
     wide = sorted({q for name, qs in flown.items() for q in qs
                    if q not in per_point.get(name, {})}, key=RL_POLICIES.index)
     view = SimpleNamespace(policies=wide, rl=suite.rl, base_dir=suite.base_dir)
-    return resolve_rl_bundles(view, rl_models), per_point
+    return resolve_rl_bundles(view, wide_given), per_point

@@ -358,9 +358,16 @@ def test_each_point_flies_its_own_ppo_bundle(tmp_path):
     wide, per_point = resolve_rl(load_suite(path))
     assert wide == {} and {k: v["ppo"]["dir"] for k, v in per_point.items()} == {
         "a": str((tmp_path / "ppo1").resolve()), "b": str((tmp_path / "ppo2").resolve())}
+    # --rl-model POINT:POLICY=DIR gives point b its bundle instead of the table
+    wide, by_cli = resolve_rl(load_suite(lone), {"b:ppo": str(tmp_path / "ppo2")})
+    assert wide == {} and {k: v["ppo"]["dir"] for k, v in by_cli.items()} == {
+        k: v["ppo"]["dir"] for k, v in per_point.items()}
+    with pytest.raises(EvaluationError, match="unknown point 'zz'"):
+        resolve_rl(load_suite(lone), {"zz:ppo": str(tmp_path / "ppo2")})
     out = tmp_path / "out"
-    r = runner.invoke(app, ["evaluate", "--suite", str(path), "--out", str(out),
-                            "--workers", "1", "--no-progress"])
+    r = runner.invoke(app, ["evaluate", "--suite", str(lone), "--out", str(out),
+                            "--workers", "1", "--no-progress",
+                            "--rl-model", f"b:ppo={tmp_path / 'ppo2'}"])
     assert r.exit_code == 0, r.output
     state = json.loads((out / "evaluation.json").read_text())
     assert {k: v["ppo"]["dir"] for k, v in state["rl_point_models"].items()} == {

@@ -36,8 +36,9 @@ def evaluate(
     allow_world_mismatch: Annotated[bool, ALLOW_MISMATCH_OPTION] = False,
     rl_model: Annotated[
         list[str] | None,
-        typer.Option("--rl-model", help="POLICY=DIR: the `gdbn rl train` bundle flying ppo "
-                                        "or dqn (repeatable; over the suite's [rl] table)."),
+        typer.Option("--rl-model", help="[POINT:]POLICY=DIR: the `gdbn rl train` bundle "
+                                        "flying ppo or dqn (at POINT only; repeatable; over "
+                                        "the suite's [rl] and [rl_points] tables)."),
     ] = None,
 ) -> None:
     """Fly an evaluation suite (expert, bai, Q-learning, PPO, DQN); write results, summary, figures.
@@ -90,15 +91,21 @@ def evaluate(
 
 
 def _rl_model_option(values: list[str] | None) -> dict[str, str]:
-    """Parse ``--rl-model POLICY=DIR`` (repeatable); exit 2 naming the option."""
+    """Parse ``--rl-model [POINT:]POLICY=DIR`` (repeatable); exit 2 naming the option.
+
+    Returns ``{"ppo": DIR, "POINT:dqn": DIR, ...}``: a ``POINT:`` key flies
+    that point only (:func:`gdbn.inference.evaluation_models.resolve_rl`).
+    """
     out: dict[str, str] = {}
     for text in values or []:
-        policy, sep, directory = text.partition("=")
-        if not sep or policy not in ("ppo", "dqn") or not directory:
-            fail(f"--rl-model: expected POLICY=DIR with POLICY ppo or dqn, got {text!r}")
-        if policy in out:
-            fail(f"--rl-model: {policy} given twice")
-        out[policy] = directory
+        key, sep, directory = text.partition("=")
+        point, colon, policy = key.rpartition(":")
+        if not sep or policy not in ("ppo", "dqn") or not directory or (colon and not point):
+            fail(f"--rl-model: expected [POINT:]POLICY=DIR with POLICY ppo or dqn, "
+                 f"got {text!r}")
+        if key in out:
+            fail(f"--rl-model: {key} given twice")
+        out[key] = directory
     return out
 
 
