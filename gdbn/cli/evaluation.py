@@ -101,8 +101,8 @@ def _rl_model_option(values: list[str] | None) -> dict[str, str]:
         key, sep, directory = text.partition("=")
         point, colon, policy = key.rpartition(":")
         if not sep or policy not in ("ppo", "dqn") or not directory or (colon and not point):
-            fail(f"--rl-model: expected [POINT:]POLICY=DIR with POLICY ppo or dqn, "
-                 f"got {text!r}")
+            fail(f"--rl-model: expected POLICY=DIR or POINT:POLICY=DIR with POLICY ppo or "
+                 f"dqn, got {text!r}")
         if key in out:
             fail(f"--rl-model: {key} given twice")
         out[key] = directory
