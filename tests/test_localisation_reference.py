@@ -1,0 +1,126 @@
+"""The localiser with its default arguments reproduces main's outputs bit for bit.
+
+The motion, switch-on and type-report options of issue 13 are opt-in: with
+their defaults the localiser must draw the same random numbers and return the
+same estimates as before they existed (the paper world's flights must not
+change). ``tests/data/localiser_reference.json`` was recorded from main's code
+(commit 80c0e32) by running this file as a script::
+
+    .venv/bin/python tests/test_localisation_reference.py --record
+
+Comparisons are exact (``==`` on floats): any change of draw or of arithmetic
+order shows up.
+"""
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from gdbn.datasets.expert import resample_polyline
+from gdbn.datasets.scenario import parse_scenario
+from gdbn.inference.localisation import JammerLocaliser, simulate_sinr
+
+REFERENCE = Path(__file__).parent / "data" / "localiser_reference.json"
+
+# Keys of an estimate recorded from main (new keys may be added, these must not change).
+KEYS = (
+    "tracker", "position", "radius_m", "power_w", "position_mean", "position_cov",
+    "radius_mean_m", "ess", "weight_entropy", "n_obs", "spawn_step", "log_evidence",
+    "abnormality",
+)
+
+CASES = {
+    # two crossing chords, radius and power unknown (four boundary crossings)
+    "two_passes": dict(
+        jammers=[{"position": [500.3, 520.6], "power_w": 0.5, "radius_m": 50.0}],
+        path=[(380, 500), (640, 500), (640, 640), (520, 640), (520, 380)],
+        kwargs=dict(radius_prior_m=[40.0, 50.0, 60.0], power_prior_w=[0.2, 0.5, 1.0]),
+        seed=0,
+    ),
+    # default priors, two jammers, an L-turn through both
+    "two_jammers": dict(
+        jammers=[
+            {"position": [420.7, 480.2], "power_w": 1.0, "radius_m": 50.0},
+            {"position": [610.4, 530.9], "power_w": 0.2, "radius_m": 50.0},
+        ],
+        path=[(300, 470), (700, 470), (700, 600)],
+        kwargs={},
+        seed=3,
+    ),
+    # physical jamming: every tracker sees every observation
+    "physical": dict(
+        jammers=[{"position": [500.3, 520.6], "power_w": 0.5}],
+        path=[(300, 300), (700, 300), (700, 700)],
+        kwargs={},
+        seed=6,
+        channel={"jamming": "physical"},
+    ),
+    # a moving jammer that switches on mid-pass, flown by the default (static) localiser
+    "moving_switching_truth": dict(
+        jammers=[{"position": [500.3, 520.6], "power_w": 0.5, "radius_m": 50.0,
+                  "velocity_mps": [1.5, -0.5], "active_from_step": 60}],
+        path=[(380, 500), (640, 500), (640, 640), (520, 640), (520, 380)],
+        kwargs={},
+        seed=9,
+    ),
+}
+
+
+def run_case(case: dict, n_particles: int = 300) -> dict:
+    sc = parse_scenario(
+        {
+            "schema": 1,
+            "targets": [{"position": [100.0, 100.0]}],
+            "jammers": case["jammers"],
+            "channel": case.get("channel", {}),
+        }
+    )
+    xy = resample_polyline(np.asarray(case["path"], dtype=float), 1.0)
+    z = simulate_sinr(sc, xy, np.random.default_rng(case["seed"]))
+    loc = JammerLocaliser(sc, n_particles, seed=case["seed"], **case["kwargs"])
+    n_events = 0
+    for t in range(len(xy)):
+        n_events += len(loc.observe(xy[t], z[t], t))
+    n_events += len(loc.flush())
+    ests = [{k: e[k] for k in KEYS} for e in loc.estimates()]
+    posts = []
+    for e in loc.estimates():
+        particles, lw = loc.posterior(e["tracker"])
+        posts.append(
+            {
+                "xy_sum": float(particles["jammer_xy"].sum()),
+                "radius_sum": float(particles["radius_m"].sum()),
+                "power_sum": float(particles["power_w"].sum()),
+                "lw_sum": float(lw[torch.isfinite(lw)].sum()),
+            }
+        )
+    return {
+        "estimates": ests,
+        "posteriors": posts,
+        "n_events": n_events,
+        "n_history": len(loc.history),
+        "n_rescues": loc.n_rescues_,
+        "n_regenerations": loc.n_regenerations_,
+    }
+
+
+def _normalise(obj):
+    # JSON turns tuples into lists and float keys into strings: compare like with like.
+    return json.loads(json.dumps(obj))
+
+
+def test_default_localiser_reproduces_mains_outputs_bit_for_bit():
+    reference = json.loads(REFERENCE.read_text())
+    assert set(reference) == set(CASES)
+    for name, case in CASES.items():
+        assert _normalise(run_case(case)) == reference[name], name
+
+
+if __name__ == "__main__" and "--record" in sys.argv:
+    REFERENCE.write_text(
+        json.dumps({name: _normalise(run_case(c)) for name, c in CASES.items()}, indent=1) + "\n"
+    )
+    print(f"wrote {REFERENCE}")
