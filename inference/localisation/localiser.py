@@ -30,7 +30,13 @@ from gdbn.datasets import physics
 from gdbn.datasets.channel import Channel
 from gdbn.datasets.env import PointChannel
 from gdbn.datasets.scenario import Scenario
-from gdbn.inference.localisation._common import DTYPE, LOG_2PI, LocalisationError
+from gdbn.inference.localisation._common import (
+    DTYPE,
+    LOG_2PI,
+    LocalisationError,
+    _check_localiser_args,
+)
+from gdbn.inference.localisation.dynamics import type_summary
 from gdbn.inference.localisation.likelihood import predicted_sinr_db
 from gdbn.inference.localisation.model import JammerModel
 from gdbn.inference.localisation.particles import (
@@ -43,11 +49,12 @@ from gdbn.inference.localisation.particles import (
 from gdbn.inference.localisation.priors import priors_from_world
 from gdbn.inference.localisation.regenerate import _Regeneration
 from gdbn.inference.localisation.smc import _TrackerUpdates
+from gdbn.inference.localisation.tracking import _Dynamics
 
 __all__ = ["JammerLocaliser"]
 
 
-class JammerLocaliser(_TrackerUpdates, _Regeneration):
+class JammerLocaliser(_TrackerUpdates, _Regeneration, _Dynamics):
     """Online localisation of every jammer the UAV meets, one particle system per jammer.
 
     Feed it one observation per trajectory step with :meth:`observe`. An
@@ -148,6 +155,20 @@ class JammerLocaliser(_TrackerUpdates, _Regeneration):
         (a likelihood ratio of ~2e4) is far beyond the ~1 nat by which two
         fits of the same mode differ, so an accepted regeneration found data
         the old particles could not explain.
+    speed_prior_mps : (lo, hi)
+        Jammer speed range in m/s (a world's ``jammers.speed_mps``). Non-zero
+        ``hi``: every particle carries a velocity (speed uniform in the range,
+        heading uniform), observations see it at constant velocity, and the
+        estimates report the position at the latest step and
+        ``velocity_mps`` (see :mod:`~gdbn.inference.localisation.dynamics`).
+        ``(0, 0)``, the default: static jammers, today's localiser draw for draw.
+    switching : bool
+        Jammers may switch on mid-mission (a world's ``jammers.switching``):
+        clear observations before a hypothesis's switch-on time, marginalised
+        over ``[0, spawn step]``, do not count against it. False by default.
+    motion_noise_m : float
+        Standard deviation of the position process noise per sqrt(step) of
+        the propagate step (moving jammers only).
     seed : int
         Seed of every random choice (the guide runs on a forked global RNG).
 
@@ -176,9 +197,12 @@ class JammerLocaliser(_TrackerUpdates, _Regeneration):
     current theta* (a plug-in, refreshed at every block and move), so
     overlapping disks are explained jointly; the weights of earlier blocks
     are not revisited when another tracker's theta* moves. Jammers are
-    modelled as static and always active (the scenario's ``velocity_mps``
-    and ``active_from_step`` are not part of the hypothesis); the outlier
-    mixture (``outlier_prob``) softens such mismatch.
+    modelled as static and always active unless ``speed_prior_mps`` or
+    ``switching`` say otherwise (the true scenario's ``velocity_mps`` and
+    ``active_from_step`` are never read); the outlier mixture
+    (``outlier_prob``) softens remaining mismatch. With either option the
+    constraint regeneration is off (its proposal knows neither velocity nor
+    switch-on time).
 
     References
     ----------
@@ -224,6 +248,9 @@ class JammerLocaliser(_TrackerUpdates, _Regeneration):
         regenerate: bool = True,
         regenerate_samples: int = 16384,
         regenerate_min_gain_nats: float = 10.0,
+        speed_prior_mps: Sequence[float] = (0.0, 0.0),
+        switching: bool = False,
+        motion_noise_m: float = 0.02,
         seed: int = 0,
     ):
         _check_localiser_args(
@@ -231,6 +258,7 @@ class JammerLocaliser(_TrackerUpdates, _Regeneration):
             theta_star_delta_nats, compute_dtype,
         )
         self._init_regeneration(regenerate, regenerate_samples, regenerate_min_gain_nats, seed)
+        self._init_dynamics(speed_prior_mps, switching, motion_noise_m)
         self.model = JammerModel(
             scenario,
             radius_prior_m=radius_prior_m,
@@ -293,6 +321,41 @@ class JammerLocaliser(_TrackerUpdates, _Regeneration):
         radii, powers = priors_from_world(world)
         return cls(scenario, n_particles, radius_prior_m=radii, power_prior_w=powers, **kwargs)
 
+    @classmethod
+    def for_world(
+        cls, scenario: Scenario | Channel, world: Any, n_particles: int = 1000, **kwargs: Any
+    ) -> JammerLocaliser:
+        """Build a localiser with a world file's jammer prior: types, speeds, switching.
+
+        Parameters
+        ----------
+        scenario : Scenario or Channel
+        world : gdbn.datasets.world.World or its ``jammers`` (JammerPrior)
+            Radius and power value sets, ``speed_mps`` and ``switching``.
+        n_particles : int
+        **kwargs
+            Other constructor arguments; explicit ones win over the world's.
+
+        References
+        ----------
+        docs/design.md, "Worlds".
+        """
+        jammers = getattr(world, "jammers", world)
+        for name in ("radius_m", "power_w", "speed_mps", "switching"):
+            if not hasattr(jammers, name):
+                raise LocalisationError(
+                    f"world: expected a World or a JammerPrior (with {name}), "
+                    f"got {type(world).__name__}"
+                )
+        kw = {
+            "radius_prior_m": list(jammers.radius_m),
+            "power_prior_w": list(jammers.power_w),
+            "speed_prior_mps": tuple(jammers.speed_mps),
+            "switching": bool(jammers.switching),
+        }
+        kw.update(kwargs)
+        return cls(scenario, n_particles, **kw)
+
     # -- public API ----------------------------------------------------------------
     @property
     def n_trackers(self) -> int:
@@ -345,11 +408,12 @@ class JammerLocaliser(_TrackerUpdates, _Regeneration):
         for k, tr in enumerate(self._trackers):
             if tr.merged_into is not None:
                 continue
-            dx = x - tr.centre[0]
-            dy = y - tr.centre[1]
-            if dx * dx + dy * dy <= tr.reach_m * tr.reach_m:
+            cx, cy, reach = self._routing_disk(tr, int(step))
+            dx = x - cx
+            dy = y - cy
+            if dx * dx + dy * dy <= reach * reach:
                 near.append(k)
-        if jammed and not any(self._explains(k, x, y, z, signal) for k in near):
+        if jammed and not any(self._explains(k, x, y, z, signal, int(step)) for k in near):
             if len(self._trackers) < self.max_trackers:
                 events.append(self._spawn(idx, int(step), heading))
             else:
@@ -392,7 +456,12 @@ class JammerLocaliser(_TrackerUpdates, _Regeneration):
             ``position_mean`` and ``position_cov`` (2 x 2) of the weighted
             posterior; ``radius_mean_m``, ``power_probs`` {value: prob} (or
             ``power_mean_w``); ``ess``, ``weight_entropy`` (nats), ``n_obs``,
-            ``spawn_step``, ``log_evidence``, ``abnormality`` (A^jam of theta*).
+            ``spawn_step``, ``log_evidence``, ``abnormality`` (A^jam of theta*);
+            ``radius_probs`` {value: prob} for a discrete radius prior and
+            ``type`` {``radius_m``, ``power_w``, ``probability``}: the most
+            probable jammer type and its posterior probability. With a speed
+            prior, ``position`` and ``position_mean`` are at the latest
+            observed step and ``velocity_mps`` is theta*'s velocity.
         """
         if flush:
             self.flush()
@@ -417,15 +486,9 @@ class JammerLocaliser(_TrackerUpdates, _Regeneration):
                 "log_evidence": tr.log_evidence,
                 "abnormality": float(self.cumulative_abnormality(k)[tr.theta_star_index]),
             }
-            prior = self.model.power_prior
-            if prior.kind == "discrete":
-                match = torch.isclose(tr.power_w[:, None], prior.values)
-                probs = (w[:, None] * match).sum(0)
-                est["power_probs"] = {
-                    float(v): float(q) for v, q in zip(prior.values, probs, strict=True)
-                }
-            else:
-                est["power_mean_w"] = float((w * tr.power_w).sum())
+            est.update(type_summary(w, tr.radius_m, tr.power_w, self.model))
+            if self.moving:
+                self._motion_estimate(tr, est)
             out.append(est)
         return out
 
@@ -435,7 +498,9 @@ class JammerLocaliser(_TrackerUpdates, _Regeneration):
         Returns
         -------
         jammer_particles : dict of Tensor
-            ``jammer_xy`` (P, 2), ``radius_m`` (P,), ``power_w`` (P,) (copies).
+            ``jammer_xy`` (P, 2), ``radius_m`` (P,), ``power_w`` (P,) (copies);
+            ``velocity_mps`` (P, 2) with a speed prior (positions are then at
+            the tracker's last processed step).
         log_weights : Tensor of shape (P,)
             Normalised (``logsumexp == 0``).
         """
@@ -445,6 +510,9 @@ class JammerLocaliser(_TrackerUpdates, _Regeneration):
             "radius_m": tr.radius_m.clone(),
             "power_w": tr.power_w.clone(),
         }
+        if tr.velocity is not None:
+            # positions at the tracker's reference step (``ref_step``), m/s
+            particles["velocity_mps"] = tr.velocity.clone()
         return particles, tr.log_weights.clone()
 
     def cumulative_abnormality(self, k: int) -> Tensor:
@@ -529,37 +597,3 @@ class JammerLocaliser(_TrackerUpdates, _Regeneration):
             jammer_xy, radius_m, power_w = stars[:, :2], stars[:, 2], stars[:, 3]
         return predicted_sinr_db(self.channel, path_xy, jammer_xy, radius_m, power_w)
 
-
-def _check_localiser_args(
-    n_particles, block_size, ess_threshold, n_mcmc_steps, defensive_prob,
-    theta_star_delta_nats, compute_dtype,
-) -> None:
-    """Refuse a bad scalar argument of :class:`JammerLocaliser`, naming it."""
-    if isinstance(n_particles, bool) or not isinstance(n_particles, int) or n_particles < 2:
-        raise LocalisationError(f"n_particles: expected an integer >= 2, got {n_particles!r}")
-    if isinstance(block_size, bool) or not isinstance(block_size, int) or block_size < 1:
-        raise LocalisationError(f"block_size: expected an integer >= 1, got {block_size!r}")
-    if not 0.0 < ess_threshold <= 1.0:
-        raise LocalisationError(
-            f"ess_threshold: expected a value in (0, 1], got {ess_threshold}"
-        )
-    if not (isinstance(n_mcmc_steps, int) and n_mcmc_steps >= 0):
-        raise LocalisationError(f"n_mcmc_steps: expected an integer >= 0, got {n_mcmc_steps!r}")
-    if not 0.0 < defensive_prob <= 1.0:
-        raise LocalisationError(
-            f"defensive_prob: expected a value in (0, 1], got {defensive_prob}"
-        )
-    if not (
-        isinstance(theta_star_delta_nats, (int, float))
-        and not isinstance(theta_star_delta_nats, bool)
-        and math.isfinite(theta_star_delta_nats)
-        and theta_star_delta_nats >= 0
-    ):
-        raise LocalisationError(
-            "theta_star_delta_nats: expected a finite value >= 0, "
-            f"got {theta_star_delta_nats!r}"
-        )
-    if compute_dtype not in (torch.float32, torch.float64):
-        raise LocalisationError(
-            f"compute_dtype: expected torch.float32 or torch.float64, got {compute_dtype!r}"
-        )

@@ -225,3 +225,6 @@ class _Tracker:
     last_rescue: int = -(10**9)  # n_observed_ at the last forced move
     merged_into: int | None = None  # set when merged: the tracker stops (indices stay valid)
     regen_n_jammed: int = -1  # jammed observations in the history at the last regeneration try
+    velocity: Tensor | None = None  # (P, 2) m/s, moving-jammer hypotheses only
+    ref_step: int = 0  # the step jammer_xy refers to (moving jammers)
+    theta_star_velocity: tuple[float, float] = (0.0, 0.0)

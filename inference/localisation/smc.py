@@ -58,27 +58,30 @@ class _TrackerUpdates:
             )
         return self._trackers[k]
 
-    def _others_interference(self, k: int | None, xy: np.ndarray) -> np.ndarray:
-        """Interference of every tracker but ``k`` at their theta*, at points (n, 2) -> (n,)."""
-        stars = [
-            t.theta_star for j, t in enumerate(self._trackers) if j != k and t.merged_into is None
-        ]
-        if not stars:
+    def _others_interference(
+        self, k: int | None, xy: np.ndarray, steps: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Interference of every tracker but ``k`` at their theta*, at points (n, 2) -> (n,).
+
+        ``steps`` (n,) place moving trackers' theta* where they were at each point.
+        """
+        others = [t for j, t in enumerate(self._trackers) if j != k and t.merged_into is None]
+        if not others:
             return np.zeros(len(xy))
-        s = np.asarray(stars)
-        d2 = ((xy[:, None, :] - s[None, :, :2]) ** 2).sum(-1)
+        s = self._stars_at(others, steps)  # (1 or n, J, 4)
+        d2 = ((xy[:, None, :] - s[:, :, :2]) ** 2).sum(-1)
         h2 = self.model.altitude_m**2
         inter = physics.interference_w_sq(
-            s[None, :, 3], d2 + h2, self.model.exponent, reciprocal_at_2=False
+            s[:, :, 3], d2 + h2, self.model.exponent, reciprocal_at_2=False
         )
         if self.model.gated:
-            inter = np.where(physics.gate_sq(d2, s[None, :, 2]), inter, 0.0)
+            inter = np.where(physics.gate_sq(d2, s[:, :, 2]), inter, 0.0)
         return inter.sum(1)
 
     def _gather(self, k: int | None, idx: np.ndarray) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         st = self._store
         xy = st.xy[idx]
-        base = self._noise_w + self._others_interference(k, xy)
+        base = self._noise_w + self._others_interference(k, xy, st.step[idx])
         return (
             torch.from_numpy(xy),
             torch.from_numpy(st.sinr_db[idx]),
@@ -86,7 +89,9 @@ class _TrackerUpdates:
             torch.from_numpy(base),
         )
 
-    def _explains(self, k: int, x: float, y: float, z: float, signal: float) -> bool:
+    def _explains(
+        self, k: int, x: float, y: float, z: float, signal: float, step: int = 0
+    ) -> bool:
         """Whether tracker ``k`` gives weight >= spawn_min_weight to the observed level.
 
         Particle radii are widened by ``explain_tolerance_m``: a posterior
@@ -96,10 +101,14 @@ class _TrackerUpdates:
         """
         tr = self._trackers[k]
         point = np.array([[x, y]])
-        base = self._noise_w + float(self._others_interference(k, point)[0])
+        base = self._noise_w + float(self._others_interference(k, point, np.array([step]))[0])
         tol = self.explain_tolerance_m
         # Fast path (most jammed steps inside a known disk): theta* alone explains it.
         sx, sy, sr, sp = tr.theta_star
+        sx, sy = self._at_step(tr, (sx, sy), step)
+        jxy = tr.jammer_xy
+        if tr.velocity is not None:
+            jxy = jxy + tr.velocity * ((step - tr.ref_step) * self._dt_s)
         d2 = (x - sx) ** 2 + (y - sy) ** 2
         inter = physics.interference_w_sq(
             sp, d2 + self.model.altitude_m**2, self.model.exponent, reciprocal_at_2=False
@@ -110,7 +119,7 @@ class _TrackerUpdates:
             return True
         mu = self.model.sinr_db(
             torch.from_numpy(point),
-            tr.jammer_xy[:, None, :],
+            jxy[:, None, :],
             tr.radius_m[:, None] + tol,
             tr.power_w[:, None],
             torch.tensor([signal], dtype=DTYPE),
@@ -197,6 +206,7 @@ class _TrackerUpdates:
             # mean log-weight over the proposal = importance estimate of the evidence
             log_evidence=float(norm - math.log(n)),
         )
+        self._attach_dynamics(tr, hist, (path_xy, sinr, signal, base))
         self._trackers.append(tr)
         resampled = self._maybe_resample_move(k_new)
         self._refresh(tr)
@@ -215,9 +225,11 @@ class _TrackerUpdates:
             return []
         idx = np.asarray(tr.pending, dtype=np.int64)
         tr.pending = []
+        self._propagate(tr, int(self._store.step[idx[-1]]))
         path_xy, sinr, signal, base = self._gather(k, idx)
-        inc = self.model.log_likelihood(
-            tr.jammer_xy, tr.radius_m, tr.power_w, path_xy, sinr, signal, base, self.compute_dtype
+        inc = self._loglik(
+            tr, tr.jammer_xy, tr.radius_m, tr.power_w, tr.velocity,
+            path_xy, sinr, signal, base, idx,
         )
         lw = tr.log_weights + inc
         norm = torch.logsumexp(lw, 0)
@@ -235,7 +247,8 @@ class _TrackerUpdates:
         resampled = self._maybe_resample_move(k, force=force)
         # A collapse no move repairs (the data pin the jammer where no particle
         # is): redraw the particles from the constraint the observations define.
-        regenerated = self._maybe_regenerate(k)
+        # (Its constraint proposal knows neither velocity nor switch-on time.)
+        regenerated = False if self._dynamic else self._maybe_regenerate(k)
         self._refresh(tr)
         step = int(self._store.step[idx[-1]])
         self._record(k, step, len(idx), resampled or regenerated)
@@ -279,6 +292,8 @@ class _TrackerUpdates:
         tr.jammer_xy = tr.jammer_xy[idx]
         tr.radius_m = tr.radius_m[idx]
         tr.power_w = tr.power_w[idx]
+        if tr.velocity is not None:
+            tr.velocity = tr.velocity[idx]
         tr.loglik = tr.loglik[idx]
         tr.log_weights = torch.full_like(tr.log_weights, -math.log(self.n_particles))
         tr.n_resample += 1
@@ -361,10 +376,11 @@ class _TrackerUpdates:
         tr.hist_idx = hist
         path_xy, sinr, signal, base = self._gather(k, hist)
         lines = self._mirror_lines(tr, hist)
-        xy, r, p = tr.jammer_xy, tr.radius_m, tr.power_w
-        cd = self.compute_dtype
-        ll = m.log_likelihood(xy, r, p, path_xy, sinr, signal, base, cd)
+        xy, r, p, vel = tr.jammer_xy, tr.radius_m, tr.power_w, tr.velocity
+        data = (path_xy, sinr, signal, base, hist)
+        ll = self._loglik(tr, xy, r, p, vel, *data)
         lp = m.log_prior_position(xy)
+        walk_v = self._velocity_walk(tr, hist)
         n = xy.shape[0]
         # Start the walk no wider than the posterior's narrowest direction (after
         # a collapse the old scale is far too wide); adaptation takes it from there.
@@ -389,14 +405,17 @@ class _TrackerUpdates:
                 mirror = torch.zeros(n, dtype=torch.bool)
             r_new, r_term = m.radius_prior.propose(r, g, self.discrete_move_prob)
             p_new, p_term = m.power_prior.propose(p, g, self.discrete_move_prob)
+            vel_new, vel_term = walk_v(vel, scale * mult)
             lp_new = m.log_prior_position(xy_new)
-            ll_new = m.log_likelihood(xy_new, r_new, p_new, path_xy, sinr, signal, base, cd)
-            log_acc = ll_new - ll + lp_new - lp + r_term + p_term
+            ll_new = self._loglik(tr, xy_new, r_new, p_new, vel_new, *data)
+            log_acc = ll_new - ll + lp_new - lp + r_term + p_term + vel_term
             u_acc = torch.rand(n, generator=g, dtype=DTYPE)
             accept = torch.log(u_acc) < log_acc  # NaN (-inf - -inf) rejects
             xy = torch.where(accept[:, None], xy_new, xy)
             r = torch.where(accept, r_new, r)
             p = torch.where(accept, p_new, p)
+            if vel is not None:
+                vel = torch.where(accept[:, None], vel_new, vel)
             ll = torch.where(accept, ll_new, ll)
             lp = torch.where(accept, lp_new, lp)
             walk = ~mirror
@@ -409,7 +428,7 @@ class _TrackerUpdates:
             elif rate > 0.45:
                 scale *= 1.5
             scale = min(max(scale, 0.01), 100.0)
-        tr.jammer_xy, tr.radius_m, tr.power_w, tr.loglik = xy, r, p, ll
+        tr.jammer_xy, tr.radius_m, tr.power_w, tr.velocity, tr.loglik = xy, r, p, vel, ll
         tr.rw_scale = scale
         tr.acceptance = accepted / n_sweeps
 
@@ -438,6 +457,8 @@ class _TrackerUpdates:
             float(tr.radius_m[i]),
             float(tr.power_w[i]),
         )
+        if tr.velocity is not None:
+            tr.theta_star_velocity = (float(tr.velocity[i, 0]), float(tr.velocity[i, 1]))
 
     def _record(self, k: int, step: int, n_obs: int, resampled: bool) -> None:
         tr = self._trackers[k]
