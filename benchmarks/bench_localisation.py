@@ -24,7 +24,13 @@ Figures (seeded; times vary with the machine):
   paths: coverage of the 50% and 90% credible regions (targets [0.43, 0.57]
   and [0.85, 0.95]) and KS p-values of the ranks against uniformity.
 
-Run ``python -m benchmarks.bench_localisation [--quick]``; it prints JSON.
+- ``types`` (``--types``, issue 13): seeded two-chord traces through one
+  jammer of radius drawn from {30, 40, 50, 60, 70} m (power from
+  {0.2, 0.5, 1.0} W); theta* RMSE with the radius class inferred (prior
+  over the five radii) against the radius fixed at 50 m, and how often the
+  reported ``type`` is the true (radius, power) pair.
+
+Run ``python -m benchmarks.bench_localisation [--quick] [--types]``; it prints JSON.
 """
 
 from __future__ import annotations
@@ -288,6 +294,56 @@ def calibration(n_draws: int) -> dict:
     return out
 
 
+TYPE_RADII_M = (30.0, 40.0, 50.0, 60.0, 70.0)
+
+
+def _type_trace(seed: int):
+    """One jammer of a random type, two crossing chords through its disk."""
+    rng = np.random.default_rng(seed)
+    radius = float(rng.choice(TYPE_RADII_M))
+    power = float(rng.choice(POWERS_W))
+    centre = rng.uniform(400.0, 600.0, size=2)
+    a, b = rng.uniform(-0.6, 0.6, size=2) * radius  # chord offsets
+    ext = radius + 60.0
+    poly = np.array([
+        centre + [-ext, a], centre + [ext, a], centre + [ext, ext],
+        centre + [b, ext], centre + [b, -ext],
+    ])
+    xy = resample_polyline(poly, 1.0)
+    sc = parse_scenario({
+        "schema": 1, "targets": [{"position": [100.0, 100.0]}],
+        "jammers": [{"position": centre.tolist(), "power_w": power, "radius_m": radius}],
+    })
+    return sc, xy, simulate_sinr(sc, xy, rng), centre, radius, power
+
+
+def types(n_traces: int = 20, n_particles: int = 500) -> dict:
+    """theta* error with the radius class inferred vs fixed at 50 m (issue 13, item 4)."""
+    out: dict = {"n_traces": n_traces}
+    for label, radii in (("inferred", list(TYPE_RADII_M)), ("fixed_50m", [RADIUS_M])):
+        errors, right_type, n_est = [], 0, 0
+        for seed in range(n_traces):
+            sc, xy, z, centre, radius, power = _type_trace(seed)
+            loc = JammerLocaliser(sc, n_particles, radius_prior_m=radii, seed=seed)
+            for t in range(len(xy)):
+                loc.observe(xy[t], z[t], t)
+            ests = loc.estimates(flush=True)
+            n_est += len(ests)
+            if not ests:
+                errors.append(math.inf)
+                continue
+            best = min(ests, key=lambda e: math.dist(e["position"], centre))
+            errors.append(math.dist(best["position"], centre))
+            right_type += best["type"]["radius_m"] == radius and best["type"]["power_w"] == power
+        out[label] = {
+            "rmse_star_m": _rmse(errors),
+            "median_m": float(np.median(errors)),
+            "type_correct": right_type / n_traces,
+            "estimates_per_trace": n_est / n_traces,
+        }
+    return out
+
+
 def run(quick: bool = False) -> dict:
     torch.set_num_threads(1)
     t0 = time.perf_counter()
@@ -312,7 +368,13 @@ def run(quick: bool = False) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--types", action="store_true",
+                        help="only the radius-class figures (issue 13)")
     args = parser.parse_args()
+    if args.types:
+        torch.set_num_threads(1)
+        print(json.dumps(types(8 if args.quick else 20), indent=2, default=str))
+        return
     print(json.dumps(run(quick=args.quick), indent=2, default=str))
 
 

@@ -413,7 +413,7 @@ class JammerLocaliser(_TrackerUpdates, _Regeneration, _Dynamics):
             dy = y - cy
             if dx * dx + dy * dy <= reach * reach:
                 near.append(k)
-        if jammed and not any(self._explains(k, x, y, z, signal, int(step)) for k in near):
+        if jammed and not self._explained(near, idx, x, y, z, signal, int(step)):
             if len(self._trackers) < self.max_trackers:
                 events.append(self._spawn(idx, int(step), heading))
             else:

@@ -227,4 +227,5 @@ class _Tracker:
     regen_n_jammed: int = -1  # jammed observations in the history at the last regeneration try
     velocity: Tensor | None = None  # (P, 2) m/s, moving-jammer hypotheses only
     ref_step: int = 0  # the step jammer_xy refers to (moving jammers)
+    last_contact_step: int = 0  # latest jammed step processed (moving jammers)
     theta_star_velocity: tuple[float, float] = (0.0, 0.0)

@@ -225,7 +225,7 @@ class _TrackerUpdates:
             return []
         idx = np.asarray(tr.pending, dtype=np.int64)
         tr.pending = []
-        self._propagate(tr, int(self._store.step[idx[-1]]))
+        self._propagate(tr, idx)
         path_xy, sinr, signal, base = self._gather(k, idx)
         inc = self._loglik(
             tr, tr.jammer_xy, tr.radius_m, tr.power_w, tr.velocity,
@@ -247,8 +247,11 @@ class _TrackerUpdates:
         resampled = self._maybe_resample_move(k, force=force)
         # A collapse no move repairs (the data pin the jammer where no particle
         # is): redraw the particles from the constraint the observations define.
-        # (Its constraint proposal knows neither velocity nor switch-on time.)
-        regenerated = False if self._dynamic else self._maybe_regenerate(k)
+        # (The constraint proposal knows neither velocity nor switch-on time.)
+        if self._dynamic:
+            regenerated = self._maybe_regenerate_velocity(k)
+        else:
+            regenerated = self._maybe_regenerate(k)
         self._refresh(tr)
         step = int(self._store.step[idx[-1]])
         self._record(k, step, len(idx), resampled or regenerated)
@@ -380,7 +383,7 @@ class _TrackerUpdates:
         data = (path_xy, sinr, signal, base, hist)
         ll = self._loglik(tr, xy, r, p, vel, *data)
         lp = m.log_prior_position(xy)
-        walk_v = self._velocity_walk(tr, hist)
+        walk_v = self._velocity_walk(tr, hist) if vel is not None else None
         n = xy.shape[0]
         # Start the walk no wider than the posterior's narrowest direction (after
         # a collapse the old scale is far too wide); adaptation takes it from there.
@@ -405,7 +408,14 @@ class _TrackerUpdates:
                 mirror = torch.zeros(n, dtype=torch.bool)
             r_new, r_term = m.radius_prior.propose(r, g, self.discrete_move_prob)
             p_new, p_term = m.power_prior.propose(p, g, self.discrete_move_prob)
-            vel_new, vel_term = walk_v(vel, scale * mult)
+            if vel is not None:
+                # (a reflection keeps the velocity: an involution only so)
+                xy_w, vel_new, vel_term = walk_v(xy_new, vel, scale * mult)
+                xy_new = torch.where(mirror[:, None], xy_new, xy_w)
+                vel_new = torch.where(mirror[:, None], vel, vel_new)
+                vel_term = torch.where(mirror, 0.0, vel_term)
+            else:
+                vel_new, vel_term = None, 0.0
             lp_new = m.log_prior_position(xy_new)
             ll_new = self._loglik(tr, xy_new, r_new, p_new, vel_new, *data)
             log_acc = ll_new - ll + lp_new - lp + r_term + p_term + vel_term

@@ -33,7 +33,8 @@ from gdbn.inference.localisation.dynamics import (
     log_prior_velocity,
     sample_velocity,
 )
-from gdbn.inference.localisation.particles import _Tracker
+from gdbn.inference.localisation.particles import _Tracker, systematic_resample
+from gdbn.inference.localisation.regenerate import collapse_deficit, collapse_threshold
 
 __all__: list[str] = []
 
@@ -99,9 +100,16 @@ class _Dynamics:
         tr.log_weights = lw - norm
         tr.loglik = ll
 
-    def _propagate(self, tr: _Tracker, step: int) -> None:
-        """Move a tracker's particles to ``step``: constant velocity plus process noise."""
-        if tr.velocity is None or step <= tr.ref_step:
+    def _propagate(self, tr: _Tracker, idx: np.ndarray) -> None:
+        """Move a tracker's particles to block ``idx``'s last step: constant velocity + noise."""
+        if tr.velocity is None:
+            return
+        st = self._store
+        jam = st.step[idx][st.jammed[idx]]
+        if jam.size:
+            tr.last_contact_step = max(tr.last_contact_step, int(jam.max()))
+        step = int(st.step[idx[-1]])
+        if step <= tr.ref_step:
             return
         n_steps = step - tr.ref_step
         noise = torch.randn(tr.jammer_xy.shape, generator=self._gen, dtype=DTYPE)
@@ -121,8 +129,10 @@ class _Dynamics:
         if tr.velocity is None:
             return tr.centre[0], tr.centre[1], tr.reach_m
         cx, cy = self._at_step(tr, tr.centre, step)
-        # the velocity's uncertainty: any speed of the prior, for the elapsed time
-        extra = self.speed_prior_mps[1] * abs(step - tr.ref_step) * self._dt_s
+        # the velocity's uncertainty: any speed error up to the prior's top
+        # speed, since the last contact pinned the jammer
+        since = step - max(tr.last_contact_step, tr.spawn_step)
+        extra = self.speed_prior_mps[1] * abs(since) * self._dt_s
         return cx, cy, tr.reach_m + extra
 
     def _stars_at(self, trackers: list[_Tracker], steps: np.ndarray | None) -> np.ndarray:
@@ -154,29 +164,130 @@ class _Dynamics:
         est["position_step"] = now
 
     def _velocity_walk(self, tr: _Tracker, hist: np.ndarray):
-        """Return the velocity half of a Metropolis sweep, ``walk(v, step_m) -> (v_new, term)``.
+        """Return the velocity half of a Metropolis sweep, ``walk(xy, v, step_m)``.
 
-        A Gaussian random walk whose step is the position step divided by the
-        history's time span (so both move the oldest observation's predicted
-        jammer by a similar distance), or, with probability
-        ``discrete_move_prob``, an independent draw from the prior; the log
-        term is the prior ratio for the walk and 0 for the prior draw (where
-        prior and proposal cancel). Static trackers get ``(None, 0)`` and no
-        draw at all.
+        ``walk`` returns ``(xy_new, v_new, log term)``: a shear move that
+        changes the velocity by a Gaussian step (the position step divided by
+        the history's half time span) and moves the reference position so
+        that the jammer stays put at the history's central step (the data pin
+        the jammer's position along the history better than its velocity, so
+        an unsheared velocity step would move every past prediction); or, with
+        probability ``discrete_move_prob``, a velocity drawn from the prior,
+        sheared likewise. Both are volume-preserving and symmetric for the
+        walk (the prior draw's proposal cancels the prior), so the log term is
+        the velocity prior ratio for the walk and 0 for the prior draw. Static
+        trackers have no velocity walk.
         """
-        if tr.velocity is None:
-            return lambda v, step_m: (None, 0.0)
-        steps = self._store.step[hist]
-        span_s = max(float(steps.max() - steps.min()) * self._dt_s, 1.0) if len(steps) else 1.0
+        steps = self._store.step[hist].astype(float)
+        if len(steps):
+            centre_s = (0.5 * (steps.max() + steps.min()) - tr.ref_step) * self._dt_s
+            half_s = max(0.5 * (steps.max() - steps.min()) * self._dt_s, 1.0)
+        else:
+            centre_s, half_s = 0.0, 1.0
         g, speed = self._gen, self.speed_prior_mps
 
-        def walk(v: Tensor, step_m: Tensor) -> tuple[Tensor, Tensor]:
+        def walk(xy: Tensor, v: Tensor, step_m: Tensor) -> tuple[Tensor, Tensor, Tensor]:
             n = v.shape[0]
             noise = torch.randn((n, 2), generator=g, dtype=DTYPE)
-            v_walk = v + (step_m / span_s)[:, None] * noise
+            v_walk = v + (step_m / half_s)[:, None] * noise
             fresh = torch.rand(n, generator=g, dtype=DTYPE) < self.discrete_move_prob
             v_new = torch.where(fresh[:, None], sample_velocity(n, speed, g), v_walk)
+            # keep the position at the central step: xy + v c = xy' + v' c
+            xy_new = xy - (v_new - v) * centre_s
             term = log_prior_velocity(v_new, speed) - log_prior_velocity(v, speed)
-            return v_new, torch.where(fresh, 0.0, term)
+            return xy_new, v_new, torch.where(fresh, 0.0, term)
 
         return walk
+
+    def _explained(self, near: list[int], idx: int, x, y, z, signal, step: int) -> bool:
+        """Whether a tracker of ``near`` explains a jammed observation (before a spawn).
+
+        A moving tracker that does not gets one velocity regeneration with the
+        observation included first: a jammer met again where a wrong velocity
+        did not put it is the same jammer, not a new one.
+        """
+        if any(self._explains(k, x, y, z, signal, step) for k in near):
+            return True
+        if not self.moving:
+            return False
+        for k in near:
+            if self._maybe_regenerate_velocity(k, extra=idx) and self._explains(
+                k, x, y, z, signal, step
+            ):
+                return True
+        return False
+
+    def _maybe_regenerate_velocity(self, k: int, extra: int | None = None) -> bool:
+        """Redraw a moving tracker's velocities when its particles lost the data; whether they were.
+
+        The velocity is unidentified until the UAV meets the jammer again;
+        then the few particles' velocities are typically all too far off (a
+        0.1 m/s error is 3 m after 30 s) for a local move to repair. Like
+        the constraint regeneration (same trigger: the best particle's
+        full-history deficit beyond :func:`collapse_threshold`, new jammed
+        evidence since the last try), this draws ``regenerate_samples``
+        hypotheses: a particle (resampled by weight) kept where it was at the
+        middle of the older jammed contacts, with a velocity from the prior, weighed by
+        the full-history likelihood and resampled down to ``n_particles``,
+        then moved with Metropolis sweeps (which restore the posterior the
+        first-contact pivot over-weights). Accepted when the best draw beats
+        the best old particle by ``regenerate_min_gain_nats``. ``extra``, a
+        stored observation not yet routed to the tracker (an unexplained
+        jammed one), forces a try and joins the draws' weighing only.
+        """
+        tr = self._trackers[k]
+        if tr.velocity is None or not self.regenerate:
+            return False
+        n_obs = len(tr.hist_idx)
+        deficit = collapse_deficit(tr.loglik, n_obs, self.model.sinr_noise_db)
+        n_jammed = int(self._store.jammed[tr.hist_idx].sum())
+        if extra is None and (
+            deficit <= collapse_threshold(n_obs) or n_jammed <= tr.regen_n_jammed
+        ):
+            return False
+        tr.regen_n_jammed = n_jammed
+        self.n_regeneration_attempts_ += 1
+        g = self._regen_gen
+        n_draws = self.regenerate_samples
+        parent = systematic_resample(tr.log_weights, g, n_out=n_draws)
+        hist = self._move_history(k)
+        # Pivot: the middle of the older jammed contacts, where the particles'
+        # positions are pinned (at the spawn step itself the unknown velocity
+        # already blurs them by the first contact's duration).
+        st = self._store
+        jam_steps = st.step[hist][st.jammed[hist]]
+        old = jam_steps[jam_steps < tr.ref_step - 4 * self.block_size]
+        pivot_step = float(np.median(old)) if old.size else float(tr.spawn_step)
+        lag_s = (pivot_step - tr.ref_step) * self._dt_s
+        pivot = tr.jammer_xy[parent] + tr.velocity[parent] * lag_s
+        vel = sample_velocity(n_draws, self.speed_prior_mps, g)
+        xy = pivot - vel * lag_s
+        r, p = tr.radius_m[parent], tr.power_w[parent]
+        seen = hist if extra is None else np.union1d(hist, [extra])
+        data = self._gather(k, seen)
+        # chunks bound the (draws x steps x 2) position buffer
+        ll = torch.cat([
+            self._loglik(tr, xy[i:i + 1024], r[i:i + 1024], p[i:i + 1024], vel[i:i + 1024],
+                         *data, seen)
+            for i in range(0, n_draws, 1024)
+        ])
+        ll = ll + self.model.log_prior_position(xy)
+        old = self._loglik(tr, tr.jammer_xy, tr.radius_m, tr.power_w, tr.velocity, *data, seen)
+        gain = float(ll.max()) - float(old.max())
+        if not gain > self.regenerate_min_gain_nats:
+            return False
+        keep = systematic_resample(ll, g, n_out=self.n_particles)
+        tr.jammer_xy, tr.velocity = xy[keep], vel[keep]
+        tr.radius_m, tr.power_w = r[keep], p[keep]
+        data = self._gather(k, hist)
+        tr.loglik = self._loglik(tr, tr.jammer_xy, tr.radius_m, tr.power_w, tr.velocity,
+                                 *data, hist)
+        tr.log_weights = torch.full_like(tr.log_weights, -math.log(self.n_particles))
+        tr.hist_idx = hist
+        self._move(k)
+        self.n_regenerations_ += 1
+        self.regenerations_.append(
+            {"tracker": k, "step": int(self._store.step[self._store.n - 1]),
+             "deficit_nats": deficit, "gain_nats": gain, "kind": "velocity"}
+        )
+        return True
