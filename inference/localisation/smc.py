@@ -408,14 +408,7 @@ class _TrackerUpdates:
                 mirror = torch.zeros(n, dtype=torch.bool)
             r_new, r_term = m.radius_prior.propose(r, g, self.discrete_move_prob)
             p_new, p_term = m.power_prior.propose(p, g, self.discrete_move_prob)
-            if vel is not None:
-                # (a reflection keeps the velocity: an involution only so)
-                xy_w, vel_new, vel_term = walk_v(xy_new, vel, scale * mult)
-                xy_new = torch.where(mirror[:, None], xy_new, xy_w)
-                vel_new = torch.where(mirror[:, None], vel, vel_new)
-                vel_term = torch.where(mirror, 0.0, vel_term)
-            else:
-                vel_new, vel_term = None, 0.0
+            xy_new, vel_new, vel_term = _velocity_step(walk_v, xy_new, vel, scale * mult, mirror)
             lp_new = m.log_prior_position(xy_new)
             ll_new = self._loglik(tr, xy_new, r_new, p_new, vel_new, *data)
             log_acc = ll_new - ll + lp_new - lp + r_term + p_term + vel_term
@@ -505,3 +498,18 @@ class _TrackerUpdates:
                     events.append({"event": "merge", "tracker": k, "into": j})
                     break
         return events
+
+
+def _velocity_step(walk_v, xy_new, vel, step_m, mirror):
+    """Propose a sweep's velocity part: return ``(xy_new, vel_new, log term)``.
+
+    Static particles (``vel`` None) keep ``(xy_new, None, 0)``. A reflection
+    keeps its velocity (an involution only so); the others take the
+    tracker's velocity walk (see ``_Dynamics._velocity_walk``).
+    """
+    if vel is None:
+        return xy_new, None, 0.0
+    xy_w, vel_new, vel_term = walk_v(xy_new, vel, step_m)
+    xy_new = torch.where(mirror[:, None], xy_new, xy_w)
+    vel_new = torch.where(mirror[:, None], vel, vel_new)
+    return xy_new, vel_new, torch.where(mirror, 0.0, vel_term)
