@@ -27,7 +27,9 @@ Files by responsibility: ``priors`` (type and position priors), ``likelihood``
 (detection-time proposal), ``particles`` (resampling, theta*, storage),
 ``smc`` (tracker updates), ``regenerate`` (collapse test and constraint
 sampler), ``localiser`` (the online API), ``posterior`` (Importance on a
-user's trace), ``sbc`` (simulation and calibration).
+user's trace), ``sbc`` (simulation and calibration), ``dynamics`` (moving
+and switching jammer likelihoods, velocity prior, type report) and
+``tracking`` (the localiser's opt-in motion and switch-on state).
 
 Examples
 --------
