@@ -26,6 +26,7 @@ import numpy as np
 
 from gdbn.datasets.env import PointChannel
 from gdbn.datasets.scenario import Scenario
+from gdbn.datasets.world_check import trained_world
 from gdbn.inference.localisation import JammerLocaliser
 
 __all__ = [
@@ -78,6 +79,10 @@ class Mission:
     step_m, altitude_m, metres_per_watt : float
         Metres per step, flight altitude, and the price of one watt of
         interference in metres of flight (lambda_I / lambda_d).
+    jammer_prior : JammerPrior or None
+        The jammer prior of the world the model was trained in (its speeds and
+        switching tell the localiser whether jammers move or switch on; the
+        paper's world: fixed, always on). None: the paper's.
     """
 
     known: Scenario
@@ -90,6 +95,7 @@ class Mission:
     step_m: float
     altitude_m: float
     metres_per_watt: float
+    jammer_prior: Any = None
 
     @classmethod
     def from_world(
@@ -104,6 +110,7 @@ class Mission:
             step_m=float(known.uav.step_m), altitude_m=float(known.uav.altitude_m),
             metres_per_watt=known.objective.lambda_interference
             / max(known.objective.lambda_distance, 1e-12),
+            jammer_prior=_trained_jammer_prior(world_model),
         )
 
 
@@ -154,7 +161,8 @@ class Belief:
         """Return the belief before any observation: a fresh detector and localiser.
 
         The localiser's radius and power priors are the jamming tokens of
-        Dictionary 2 (defaults when it has none).
+        Dictionary 2 (defaults when it has none); whether jammers move or
+        switch on comes from the trained world's jammer prior.
         """
         tokens = [t for t in mission.motion.tokens if t[0] > 0]
         radii = sorted({float(r) for r, _ in tokens}) or [50.0]
@@ -162,10 +170,23 @@ class Belief:
         detector = mission.signal.detector()
         localiser = JammerLocaliser(
             mission.known, n_particles=settings.n_particles, radius_prior_m=radii,
-            power_prior_w=powers, seed=settings.seed,
+            power_prior_w=powers, seed=settings.seed, **_dynamics(mission.jammer_prior),
         )
         return cls(detector=detector, localiser=localiser,
                    position=np.asarray(position, dtype=np.float64))
+
+
+def _trained_jammer_prior(world_model: Any) -> Any:
+    """Return the jammer prior of ``world_model``'s training world (docs/design.md, "Worlds")."""
+    recorded = (getattr(world_model, "training_", None) or {}).get("dataset_config", {})
+    return trained_world(recorded.get("world")).jammers
+
+
+def _dynamics(prior: Any) -> dict[str, Any]:
+    """Localiser keywords for moving / switching jammers (none for fixed, always-on ones)."""
+    if prior is None or not (prior.moving or prior.switching):
+        return {}
+    return {"speed_prior_mps": tuple(prior.speed_mps), "switching": bool(prior.switching)}
 
 
 @dataclass
