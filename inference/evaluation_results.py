@@ -103,12 +103,12 @@ def _world_metrics(scenario: Any, record: Any) -> dict[str, Any]:
         ``objective``: ``lambda_1 path_length_m + lambda_2 total_interference_w``;
         ``steps``: T; ``below_floor_steps``: steps whose true SINR (eq. 4,
         the channel's, not the noisy measurement) is below ``sinr_min_db``;
-        ``reachable_missed``: targets the flight never visited that were live
-        long enough to reach (no ``vanish_step``, or the UAV's distance when
-        the target appeared, less the visit radius, at most ``step_m`` per
-        step of its live window).
+        ``reachable_missed``: targets the flight never visited, less those
+        that appeared too late to reach
+        (:func:`gdbn.datasets.expert.knowledge.target_outcomes`).
     """
     from gdbn.datasets import physics
+    from gdbn.datasets.expert.knowledge import target_outcomes
     from gdbn.datasets.point_channel import PointChannel
 
     obj = scenario.objective
@@ -118,18 +118,9 @@ def _world_metrics(scenario: Any, record: Any) -> dict[str, Any]:
     below = sum(bool(physics.sinr_floor_violated(channel.at(float(x), float(y), t).sinr_db,
                                                  floor_db))
                 for t, (x, y) in enumerate(traj) if t >= 1)
-    visited = set(record.visited)
-    step = float(scenario.uav.step_m)
-    missed = 0
-    for n, target in enumerate(scenario.targets):
-        if n in visited:
-            continue
-        if target.vanish_step is None or len(traj) == 0:
-            missed += 1
-            continue
-        where = traj[min(target.appear_step, len(traj) - 1)]
-        gap = float(np.hypot(*(np.asarray(target.position) - where))) - step
-        missed += gap <= step * (target.vanish_step - target.appear_step)
+    # the expert's rule (gdbn.datasets.expert.knowledge), so "reachable" is defined once
+    unreachable = target_outcomes(scenario, traj, record.visited)[1] if len(traj) else ()
+    missed = len(scenario.targets) - len(set(record.visited)) - len(unreachable)
     return {
         "objective": float(obj.lambda_distance * record.path_length_m
                            + obj.lambda_interference * record.total_interference_w),
