@@ -85,7 +85,7 @@ def _worlds(suite: dict) -> dict[str, Path]:
 
 
 def _derived_suite(suite: dict, root: Path, quick: bool, rl: dict[str, dict[str, str]],
-                   failed: set[str]) -> Path:
+                   failed: set[str], seeds: int | None = None) -> Path:
     """Write the suite actually flown: absolute world paths, quick sizes, the RL bundles.
 
     The points of a world in ``failed`` (no model) are left out, with their
@@ -116,6 +116,8 @@ def _derived_suite(suite: dict, root: Path, quick: bool, rl: dict[str, dict[str,
     if quick:
         data["seeds_per_point"] = 2
         data["agent"]["n_particles"] = 100
+    if seeds is not None:  # a stated smaller run: the first `seeds` of each point
+        data["seeds_per_point"] = seeds
     path = root / "worlds.toml"
     path.write_text(tomli_w.dumps(data))
     return path
@@ -149,7 +151,7 @@ def _train(world: str, path: Path, root: Path, missions: int, rl_timesteps: int)
     return out
 
 
-def run(quick: bool = False, rl_timesteps: int = 0) -> dict:
+def run(quick: bool = False, rl_timesteps: int = 0, seeds: int | None = None) -> dict:
     """Train every world's model, fly the worlds suite, return its table and missed checks."""
     suite = tomllib.loads(SUITE.read_text(encoding="utf-8"))
     missions = QUICK_MISSIONS if quick else 1000
@@ -165,7 +167,7 @@ def run(quick: bool = False, rl_timesteps: int = 0) -> dict:
             trained[world] = {"error": str(exc), "rl": {}}
     failed = {w for w, t in trained.items() if "error" in t}
     suite_file = _derived_suite(suite, root, quick, {w: t["rl"] for w, t in trained.items()},
-                                failed)
+                                failed, seeds)
     model_args = []
     for point in suite["points"]:
         world = Path(point["world"]).stem
@@ -182,6 +184,7 @@ def run(quick: bool = False, rl_timesteps: int = 0) -> dict:
     return {
         "suite": "worlds",
         "quick": quick,
+        "seeds_per_point": seeds or (2 if quick else suite["seeds_per_point"]),
         "train_missions": missions,
         "training": trained,
         "worlds_not_flown": {w: trained[w]["error"] for w in sorted(failed)},
@@ -198,6 +201,11 @@ def run(quick: bool = False, rl_timesteps: int = 0) -> dict:
     }
 
 
+def suite_seeds() -> int:
+    """Return the built-in worlds suite's seeds per point."""
+    return int(tomllib.loads(SUITE.read_text(encoding="utf-8"))["seeds_per_point"])
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark and print its JSON report."""
     import argparse
@@ -207,8 +215,12 @@ def main(argv: list[str] | None = None) -> int:
                         help="30 missions per world, 2 seeds per point: the wiring only")
     parser.add_argument("--rl-timesteps", type=int, default=0,
                         help="train PPO and DQN per world with this budget (0: no RL columns)")
+    parser.add_argument("--seeds", type=int, default=None,
+                        help="seeds per point (default: the suite's 20); a smaller run is stated")
     args = parser.parse_args(argv)
-    print(json.dumps(run(args.quick, args.rl_timesteps), indent=2))
+    if args.seeds is not None and not 1 <= args.seeds <= suite_seeds():
+        parser.error(f"--seeds: expected 1..{suite_seeds()}, got {args.seeds}")
+    print(json.dumps(run(args.quick, args.rl_timesteps, args.seeds), indent=2))
     return 0
 
 
