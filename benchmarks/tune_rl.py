@@ -1,33 +1,35 @@
-"""Tuning of the deep-RL baselines' defaults: PPO/DQN settings tried on training seeds only.
+"""Tuning of the deep-RL baselines' defaults: PPO/DQN candidates scored on tuning seeds only.
 
 Reruns the search behind :data:`gdbn.inference.rl.training.DEFAULT_HYPERPARAMS`
 and :data:`gdbn.inference.rl.env.ENV_DEFAULTS` (issue 15, "Reproducible
-tuning"). Each candidate is trained on missions of the paper's prior
-(``random_scenario(10, 3, seed)``, seeds drawn by the env in
-``[10**9, 2**62)``) and then flown greedily on held-out missions of the same
-prior with seeds ``TUNE_SEED0 + i`` (also >= 10**9, so no evaluation or
-benchmark seed, all below 10**6, is ever seen while tuning). Printed per
-candidate: completion rate and mean objective (5) of the greedy flights,
-pooled interference, and the training curve (completion and objective of the
-first and last tenth of the training episodes) -- the table the defaults
-came from.
+tuning"). Each candidate is trained as the paper suite's bundles are
+(``benchmarks/bench_evaluate.py``: missions of the paper's prior with N in
+5..30 and J in 1..8, 30 target slots; training seeds >= 10**9), then flown
+greedily on the tuning scenarios: the paper suite's 14 points (N in 5..30 at
+J = 3, J in 1..8 at N = 10) with seeds ``TUNE_SEED0 + 1000 k + i`` for point
+``k``, disjoint from the suite's (1_000_000..1_013_019), bench_agent's
+(200_000..) and the agent's tuning seeds (500_000..). The jammer-unaware
+straight tour is flown on the same scenarios, and so is a hand-coded policy of
+the same observation (always the heading nearest to the first target slot,
+the nearest unvisited target, or home when none is left): the trivial
+baseline a learner of this observation has to match.
 
-The suspected cause of PPO never completing at 100k decisions with the
-first defaults is the reward's scale: a mission's return is of order minus
-its decision count (hundreds), SB3 clips the gradient of the policy and value
-losses together (``max_grad_norm=0.5``), so the value loss's gradient takes
-the whole norm and the policy barely moves. The candidates vary the reward
-scale, the discount and PPO's rollout length.
+Printed per row: configuration, decisions trained, wall time and steps/s
+(measured on the shared machine: the load average is printed with them),
+completion %, pooled interference / the unaware tour's on the same scenarios
+(over all flights, and over the completed ones against the unaware tour on the
+same missions), mean path length / the unaware tour's.
 
-Usage: ``python -m benchmarks.tune_rl [--quick] [--timesteps N] [--workers 2]``.
-``--quick``: 40_000 decisions per candidate, 20 held-out missions; full:
-150_000 and 50.
+Usage: ``python -m benchmarks.tune_rl [--quick] [--timesteps N] [--workers 2]
+[--only NAME ...]``. ``--quick``: 30_000 decisions per candidate and 2 seeds
+per point (28 missions); full: 300_000 (the suite's budget) and 5 (70).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import time
@@ -36,31 +38,63 @@ from pathlib import Path
 
 import numpy as np
 
-TUNE_SEED0 = 1_500_000_000  # held-out tuning missions: seeds >= 10**9, like training
-QUICK_TIMESTEPS, FULL_TIMESTEPS = 40_000, 150_000
-QUICK_MISSIONS, FULL_MISSIONS = 20, 50
+TUNE_SEED0 = 700_000
+QUICK_TIMESTEPS, FULL_TIMESTEPS = 30_000, 300_000
+QUICK_SEEDS, FULL_SEEDS = 2, 5
+# the paper suite's points (inference/suites/paper.toml), in its order
+POINTS = [(n, 3) for n in (5, 10, 15, 20, 25, 30)] + [(10, j) for j in range(1, 9)]
+# bench_evaluate.py's training missions (RL_MISSIONS)
+SUITE_MISSIONS = {"regions": (5, 30), "jammers": (1, 8)}
+SUITE_ENV = {"max_regions": 30}
 
-# (name, algo, hyperparameter overrides, env overrides[, training missions' N and J])
+# (name, algo, hyperparameter overrides, env overrides[, train_policy keyword overrides])
 CANDIDATES: list[tuple] = [
-    ("ppo-first", "ppo", {}, {"reward_scale": 1.0}),
-    ("ppo-scale0.05", "ppo", {}, {"reward_scale": 0.05}),
-    ("ppo-scale0.05-g0.99", "ppo", {"gamma": 0.99}, {"reward_scale": 0.05}),
-    ("ppo-scale0.05-n2048", "ppo", {"n_steps": 2048}, {"reward_scale": 0.05}),
-    ("dqn-first", "dqn", {}, {"reward_scale": 1.0}),
-    ("dqn-scale0.05", "dqn", {}, {"reward_scale": 0.05}),
-    # trained on N in 4..10 rather than 10 alone: a policy trained at N = 10 never saw
-    # empty target slots, and flew none of the smoke suite's N = 5 missions to the end
-    ("dqn-n4to10", "dqn", {}, {}, {"regions": (4, 10), "jammers": (1, 3)}),
+    # the previous defaults: gamma 0.999, shaping gamma Phi' - Phi
+    ("ppo-tour-g0.999", "ppo", {"gamma": 0.999}, {"shaping": "tour"}),
+    ("dqn-tour-g0.999", "dqn", {"gamma": 0.999}, {"shaping": "tour"}),
+    # shaping Phi' - Phi (objective (5)'s undiscounted optimum), gamma 0.99
+    ("ppo-progress-g0.99", "ppo", {"gamma": 0.99}, {"shaping": "progress"}),
+    ("dqn-progress-g0.99", "dqn", {"gamma": 0.99}, {"shaping": "progress"}),
+    # behaviour cloning of the first K demonstrations, then RL (DQN: little exploration, so
+    # epsilon-random flights do not wash the cloned policy out of the replay buffer)
+    ("ppo-bc200-only", "ppo", {"gamma": 0.99}, {}, {"demonstrations": 200, "timesteps": 1}),
+    ("ppo-bc200", "ppo", {"gamma": 0.99}, {}, {"demonstrations": 200}),
+    ("dqn-bc200", "dqn", {"gamma": 0.99, "exploration_initial_eps": 0.1,
+                          "exploration_fraction": 0.1}, {}, {"demonstrations": 200}),
 ]
 
 
-def _tenth(curve: dict, first: bool) -> dict:
-    n = len(curve["timestep"])
-    k = max(n // 10, 1)
-    sl = slice(0, k) if first else slice(n - k, n)
-    obj = curve["objective"][sl]
-    return {"complete": float(np.mean(curve["complete"][sl])) if obj else None,
-            "objective": float(np.mean(obj)) if obj else None}
+def tuning_scenarios(seeds_per_point: int) -> list[tuple[int, int, int]]:
+    """Return ``(n_regions, n_jammers, seed)`` of every tuning scenario, point by point."""
+    return [(n, j, TUNE_SEED0 + 1000 * k + i)
+            for k, (n, j) in enumerate(POINTS) for i in range(seeds_per_point)]
+
+
+def _figures(record) -> dict:
+    return {"i": float(record.total_interference_w), "complete": bool(record.complete),
+            "len": float(record.path_length_m)}
+
+
+def _fly_reference(task: tuple[int, int, int]) -> dict:
+    """Fly the unaware tour and the hand-coded nearest-slot policy on one tuning scenario."""
+    from gdbn.datasets.generator import random_scenario
+    from gdbn.inference.baselines import fly_unaware
+    from gdbn.inference.records import record_from_env
+    from gdbn.inference.rl.env import MissionEnv
+
+    s = random_scenario(*task)
+    env = MissionEnv(s, **SUITE_ENV)
+    obs, _ = env.reset()
+    done = False
+    while not done:
+        # slot 0 holds the nearest unvisited target (present and not visited), else go home
+        goal = obs[10:12] if obs[14] > 0 and obs[13] == 0 else obs[4:6]
+        obs, _, terminated, truncated, _ = env.step(int(np.argmax(env.headings @ goal)))
+        done = terminated or truncated
+    base = env.mission_env
+    nearest = record_from_env(base, policy="nearest", sinr_db=[float(v) for v in base.sinr_history],
+                              wall_time_s=0.0)
+    return {"unaware": _figures(fly_unaware(s)), "nearest-slot (hand-coded)": _figures(nearest)}
 
 
 def _candidate(task: tuple) -> dict:
@@ -71,56 +105,85 @@ def _candidate(task: tuple) -> dict:
     from gdbn.inference.rl.flight import RlPolicy
     from gdbn.inference.rl.training import train_policy
 
-    (name, algo, hyper, env, *missions), timesteps, n_missions, seed, root = task
+    (name, algo, hyper, env, *extra), timesteps, scenarios, seed, root, demos = task
+    kwargs = {**SUITE_MISSIONS, **(extra[0] if extra else {})}
+    timesteps = kwargs.pop("timesteps", timesteps)
+    if "demonstrations" in kwargs:  # a number of missions of the --demonstrations dataset
+        if demos is None:
+            raise ValueError(f"--demonstrations: candidate {name!r} clones demonstrations; "
+                             f"pass a `gdbn generate` dataset")
+        kwargs["demonstrations"] = {"dataset": demos, "missions": kwargs["demonstrations"]}
     t0 = time.perf_counter()
     m = train_policy(algo, Path(root) / name, timesteps=timesteps, seed=seed,
-                     checkpoint_every=10**9, hyperparameters=hyper, env_settings=env,
-                     **(missions[0] if missions else {}))
+                     checkpoint_every=10**9, hyperparameters=hyper,
+                     env_settings={**SUITE_ENV, **env}, **kwargs)
     train_s = time.perf_counter() - t0
     policy = RlPolicy.load(Path(root) / name, algo)
-    flights = [policy.fly(random_scenario(10, 3, TUNE_SEED0 + i)) for i in range(n_missions)]
-    lam = [random_scenario(10, 3, TUNE_SEED0 + i).objective for i in range(n_missions)]
-    objective = [o.lambda_distance * r.path_length_m + o.lambda_interference
-                 * r.total_interference_w for o, r in zip(lam, flights, strict=True)]
+    flights = [_figures(policy.fly(random_scenario(*s))) for s in scenarios]
+    return {"candidate": name, "algo": algo, "hyperparameters": hyper, "env": env,
+            "training": {k: v for k, v in m["training"].items() if k != "world"},
+            "timesteps": m["timesteps"], "train_s": round(train_s, 1),
+            "steps_per_s": round((m["timesteps"] - m["resumed_from"]) / train_s, 1),
+            "load_average": round(os.getloadavg()[0], 2), "flights": flights,
+            "pretraining": m.get("pretraining")}
+
+
+def _summary(name: str, flights: list[dict], unaware: list[dict]) -> dict:
+    iu = sum(u["i"] for u in unaware)
+    done = [k for k, f in enumerate(flights) if f["complete"]]
+    iu_done = sum(unaware[k]["i"] for k in done)
     return {
-        "candidate": name, "algo": algo, "hyperparameters": hyper, "env": env,
-        "missions": m["training"],
-        "timesteps": m["timesteps"], "train_s": round(train_s, 1),
-        "steps_per_s": round(m["timesteps"] / train_s, 1),
-        "greedy_complete": float(np.mean([r.complete for r in flights])),
-        "greedy_objective_mean": float(np.mean(objective)),
-        "greedy_interference_w": float(sum(r.total_interference_w for r in flights)),
-        "curve_first_tenth": _tenth(m["curve"], True),
-        "curve_last_tenth": _tenth(m["curve"], False),
-        "episodes": len(m["curve"]["timestep"]),
+        "candidate": name, "complete": float(np.mean([f["complete"] for f in flights])),
+        "interference_vs_unaware": sum(f["i"] for f in flights) / iu if iu > 0 else None,
+        # an incomplete flight meets less interference by flying less: read this beside it
+        "interference_vs_unaware_completed": (sum(flights[k]["i"] for k in done) / iu_done
+                                              if iu_done > 0 else None),
+        "length_vs_unaware": (sum(f["len"] for f in flights)
+                              / sum(u["len"] for u in unaware)),
     }
 
 
 def run(quick: bool = True, timesteps: int | None = None, workers: int = 2, seed: int = 0,
-        only: list[str] | None = None, out: str | None = None) -> dict:
+        only: list[str] | None = None, out: str | None = None,
+        demonstrations: str | None = None) -> dict:
+    """Train and score the candidates (``only``: by name); return the rows of the table."""
     timesteps = timesteps or (QUICK_TIMESTEPS if quick else FULL_TIMESTEPS)
-    n_missions = QUICK_MISSIONS if quick else FULL_MISSIONS
+    scenarios = tuning_scenarios(QUICK_SEEDS if quick else FULL_SEEDS)
     chosen = [c for c in CANDIDATES if not only or c[0] in only]
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, ProcessPoolExecutor(workers) as ex:
         root = out or tmp  # with --out the bundles are kept (and a rerun resumes them)
-        tasks = [(c, timesteps, n_missions, seed, root) for c in chosen]
-        with ProcessPoolExecutor(workers) as ex:
-            rows = list(ex.map(_candidate, tasks))
+        reference = list(ex.map(_fly_reference, scenarios))
+        trained = list(ex.map(_candidate, [(c, timesteps, scenarios, seed, root,
+                                            demonstrations) for c in chosen]))
+    unaware = [r["unaware"] for r in reference]
+    rows = [{**_summary(name, [r[name] for r in reference], unaware), "timesteps": 0,
+             "train_s": 0.0, "steps_per_s": None, "load_average": None}
+            for name in ("unaware", "nearest-slot (hand-coded)")]
+    for t in trained:
+        info = {k: t[k] for k in ("algo", "hyperparameters", "env", "training", "timesteps",
+                                  "train_s", "steps_per_s", "load_average", "pretraining")}
+        rows.append({**_summary(t["candidate"], t["flights"], unaware), **info})
     return {"timesteps_per_candidate": timesteps, "training_seed": seed,
-            "tuning_missions": f"random_scenario(10, 3, {TUNE_SEED0} + i), i < {n_missions}",
+            "tuning_scenarios": f"random_scenario(N, J, {TUNE_SEED0} + 1000 k + i) over the "
+                                f"paper suite's points k, i < {len(scenarios) // len(POINTS)}",
             "rows": rows}
 
 
 def _table(result: dict) -> str:
-    head = (f"{'candidate':24s} {'steps':>7s} {'cmpl':>5s} {'obj':>9s} {'I_w':>10s} "
-            f"{'curve cmpl first->last':>23s} {'steps/s':>8s}")
+    head = (f"{'configuration':28s} {'decisions':>9s} {'wall s':>7s} {'steps/s':>7s} "
+            f"{'load':>5s} {'cmpl %':>6s} {'I/unaw':>7s} {'I/unaw done':>11s} {'len/unaw':>8s}")
     lines = [head]
+
+    def num(value, fmt):
+        return format(value, fmt) if value is not None else "-".rjust(len(format(0.0, fmt)))
+
     for r in result["rows"]:
-        a, b = r["curve_first_tenth"], r["curve_last_tenth"]
         lines.append(
-            f"{r['candidate']:24s} {r['timesteps']:7d} {r['greedy_complete']:5.2f} "
-            f"{r['greedy_objective_mean']:9.1f} {r['greedy_interference_w']:10.3g} "
-            f"{a['complete'] or 0:10.2f} -> {b['complete'] or 0:5.2f}     {r['steps_per_s']:8.1f}")
+            f"{r['candidate']:28s} {r['timesteps']:9d} {r['train_s']:7.0f} "
+            f"{num(r['steps_per_s'], '7.0f')} {num(r['load_average'], '5.2f')} "
+            f"{100 * r['complete']:6.0f} {num(r['interference_vs_unaware'], '7.2f')} "
+            f"{num(r['interference_vs_unaware_completed'], '11.2f')} "
+            f"{r['length_vs_unaware']:8.2f}")
     return "\n".join(lines)
 
 
@@ -132,9 +195,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--only", nargs="*", default=None, help="candidate names to run")
     parser.add_argument("--out", default=None, help="keep the candidates' bundles here")
+    parser.add_argument("--json", default=None, help="also write the full result here")
+    parser.add_argument("--demonstrations", default=None,
+                        help="`gdbn generate --missions 1000 --regions 10 --jammers 3 --seed 0` "
+                             "dataset for the behaviour-cloned candidates")
     args = parser.parse_args(argv)
-    result = run(args.quick, args.timesteps, args.workers, args.seed, args.only, args.out)
-    print(json.dumps(result, indent=2))
+    result = run(args.quick, args.timesteps, args.workers, args.seed, args.only, args.out,
+                 args.demonstrations)
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
     print(_table(result))
     return 0
 

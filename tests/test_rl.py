@@ -370,3 +370,122 @@ def test_reward_scale_multiplies_the_reward_and_not_the_objective():
         assert r2 == pytest.approx(0.05 * r1, rel=1e-12) and i1["objective"] == i2["objective"]
     with pytest.raises(ValueError, match="reward_scale"):
         MissionEnv(s, reward_scale=0.0)
+
+
+# ------------------------------------------------------------ shaping
+
+
+def test_progress_shaping_telescopes_without_discount_whatever_the_learners_gamma():
+    s = random_scenario(5, 2, 3)
+    totals = []
+    for gamma in (1.0, 0.99):
+        env = MissionEnv(s, gamma=gamma)  # shaping "progress", the default
+        obs, _ = env.reset()
+        total, done = 0.0, False
+        while not done:
+            obs, r, terminated, truncated, _ = env.step(nearest_heading(obs))
+            total += r
+            done = terminated or truncated
+        assert terminated
+        totals.append(total)
+    # the same flight, so the same sum: Phi' - Phi does not depend on gamma (1e-12: rounding)
+    assert totals[1] == pytest.approx(totals[0], rel=1e-12)
+
+
+@pytest.mark.parametrize("shaping, pays", [("progress", False), ("tour", True)])
+def test_standing_still_pays_only_under_discounted_tour_shaping(shaping, pays):
+    # no jammers, so a decision's cost is its distance and the time charge alone
+    s = random_scenario(10, 0, 21)
+    env = MissionEnv(s, gamma=0.99, shaping=shaping)
+    env.reset()
+    stuck = []
+    for _ in range(150):  # heading east until the UAV pushes on the area's east edge
+        before = env.mission_env.position.copy()
+        _, r, terminated, truncated, _ = env.step(0)
+        assert not (terminated or truncated)
+        if np.array_equal(before, env.mission_env.position):
+            stuck.append(r)
+    assert len(stuck) > 10, "the flight never reached the area's edge"
+    if pays:
+        # gamma Phi - Phi = 0.01 |Phi| > the charge of 1: loitering far from completion pays
+        assert min(stuck) > 0.0
+    else:
+        # progress shaping: a decision that moves nothing costs exactly its time charge
+        np.testing.assert_allclose(stuck, -1.0, rtol=0, atol=1e-12)
+
+
+# ------------------------------------------------- demonstrations (warm start)
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demos") / "data"
+    r = invoke("generate", "--missions", 3, "--regions", 4, "--jammers", 2, "--seed", 0,
+               "--shard-size", 2, "--workers", 1, "--out", out, "--no-progress")
+    assert r.exit_code == 0, r.output
+    return out
+
+
+def test_a_replayed_demonstration_follows_the_expert_and_completes(demos):
+    from gdbn.datasets.storage import load_dataset
+    from gdbn.inference.rl.demonstrations import _replay
+
+    for demo in load_dataset(demos).iter_missions(columns=["x", "y"], hypothesis=1):
+        env = MissionEnv(demo.scenario())
+        path = demo.path_xy(1)
+        obs, actions, returns, complete = _replay(env, path, 0.99)
+        assert complete and len(obs) == len(actions) == len(returns) > 10
+        assert set(actions) <= set(range(8))
+        flown = env.mission_env.trajectory
+        gap = np.min(np.hypot(*(flown[:, None, :] - path[None, :, :]).transpose(2, 0, 1)),
+                     axis=1)
+        # 8 headings aimed one macro-step (10 m) ahead: never further than that off the path
+        assert gap.max() <= 10.0
+
+
+def test_cloning_fits_the_demonstrated_headings(demos):
+    from gdbn.inference.rl.bundle import build_model
+    from gdbn.inference.rl.demonstrations import demonstration_samples, pretrain_policy
+    from gdbn.inference.rl.training import _wanted_run
+
+    samples = demonstration_samples(demos, {"max_regions": 10}, 0.99)
+    rec = samples["record"]
+    assert rec["missions"] == 3 and rec["replays_complete"] == 1.0
+    assert samples["observations"].shape == (rec["decisions"], 60)
+    manifest = json.loads((demos / "manifest.json").read_text())
+    assert rec["config_sha256"] == manifest["config_sha256"]
+    for algo in ("ppo", "dqn"):
+        model = build_model(_wanted_run(algo, 10, 0, 4, 2, 10, {}, {}), seed=0)
+        obs = samples["observations"]
+        before = np.mean(model.predict(obs, deterministic=True)[0] == samples["actions"])
+        fit = pretrain_policy(model, samples, seed=0, epochs=20)
+        after = np.mean(model.predict(obs, deterministic=True)[0] == samples["actions"])
+        assert fit["accuracy"] == pytest.approx(after, abs=1e-4)  # rounded to 4 digits
+        # 8 headings: chance is 1/8; 20 epochs over ~900 decisions of 3 missions reach
+        # well above it (measured ~0.7-0.8), a fresh network does not
+        assert after >= 0.5 and after > before + 0.25, (algo, before, after)
+    with pytest.raises(ValueError, match="settings"):
+        pretrain_policy(model, samples, epoch=3)
+
+
+def test_rl_train_with_demonstrations_records_them_and_refuses_another_dataset(demos,
+                                                                               tmp_path):
+    out = tmp_path / "ppo"
+    args = ["rl", "train", "--algo", "ppo", "--timesteps", 100, "--regions", 4,
+            "--jammers", 2, "--out", out, "--no-progress"]
+    r = invoke(*args, "--demonstrations", demos, "--demonstration-missions", 2)
+    assert r.exit_code == 0, r.output
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["training"]["demonstrations"] == {"dataset": str(demos.resolve()),
+                                                      "missions": 2}
+    assert manifest["pretraining"]["missions"] == 2
+    assert json.loads(r.output)["pretraining"]["accuracy"] == manifest["pretraining"]["accuracy"]
+    # resuming with other demonstrations is another run: refused, naming the entry
+    r = invoke(*args[:5], 2000, *args[6:], "--demonstrations", demos)
+    assert r.exit_code == 2 and "demonstrations" in r.output, r.output
+    r = invoke(*args[:-3], "--out", tmp_path / "other", "--no-progress", "--demonstrations",
+               tmp_path / "nope")
+    assert r.exit_code == 2 and "--demonstrations" in r.output
+    r = invoke(*args[:-3], "--out", tmp_path / "other", "--no-progress",
+               "--demonstration-missions", 2)
+    assert r.exit_code == 2 and "--demonstration-missions" in r.output

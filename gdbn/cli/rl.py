@@ -62,6 +62,20 @@ def _mission_counts(world, regions: str | None, jammers: str | None, max_regions
     return regions_n, jammers_n
 
 
+def _demonstrations_option(path: Path | None, missions: int | None) -> dict | None:
+    """Check --demonstrations and --demonstration-missions; exit 2 naming the option."""
+    if missions is not None and missions < 1:
+        fail(f"--demonstration-missions: expected an integer >= 1, got {missions}")
+    if path is None:
+        if missions is not None:
+            fail("--demonstration-missions: needs --demonstrations DATA")
+        return None
+    if not (path / "manifest.json").is_file():
+        fail(f"--demonstrations: expected a `gdbn generate` dataset directory (with "
+             f"manifest.json), got {str(path)!r}")
+    return {"dataset": str(path), "missions": missions}
+
+
 @rl_app.command("train")
 def train(
     out: Annotated[Path, typer.Option(help="Run directory: bundle and checkpoints.")],
@@ -79,6 +93,11 @@ def train(
     checkpoint_every: Annotated[
         int, typer.Option(help="Write a checkpoint every this many timesteps.")
     ] = 10_000,
+    demonstrations: Annotated[Path | None, typer.Option(
+        help="A `gdbn generate` dataset whose expert demonstrations warm-start the policy "
+             "(behaviour cloning before RL).")] = None,
+    demonstration_missions: Annotated[int | None, typer.Option(
+        help="Clone only the first K missions of --demonstrations (default: all).")] = None,
     progress: Annotated[bool | None, PROGRESS_OPTION] = None,
 ) -> None:
     """Train a PPO or DQN policy (or resume the run in --out) and write its bundle.
@@ -90,18 +109,22 @@ def train(
     from the last checkpoint (optimizer and DQN replay buffer included); a
     larger --timesteps extends a finished run. Weights are safetensors beside
     manifest.json. A timestep is one heading decision (PPO: whole rollouts).
+    With --demonstrations, a fresh run first clones the dataset's H1 expert
+    flights replayed in the policy's own observation (positions, SINR,
+    visited flags; never the jammers); the manifest records the dataset.
     """
     if algo not in ALGOS:
         fail(f"--algo: expected one of {', '.join(ALGOS)}, got {algo!r}")
-    if timesteps < 1:
-        fail(f"--timesteps: expected an integer >= 1, got {timesteps}")
-    if checkpoint_every < 1:
-        fail(f"--checkpoint-every: expected an integer >= 1, got {checkpoint_every}")
+    for option, value in (("--timesteps", timesteps), ("--checkpoint-every", checkpoint_every)):
+        if value < 1:
+            fail(f"{option}: expected an integer >= 1, got {value}")
     check_seed(seed, 2**31 - 1)  # SB3 seeds torch, numpy and the env with it
     loaded = load_world_option(world)
     regions_n, jammers_n = _mission_counts(loaded, regions, jammers, max_regions)
     _check_out(out)
+    demos = _demonstrations_option(demonstrations, demonstration_missions)
     try:
+        from gdbn.datasets.storage import DatasetError
         from gdbn.inference.rl.bundle import RlBundleError
         from gdbn.inference.rl.training import train_policy
     except ImportError as exc:
@@ -122,15 +145,22 @@ def train(
             algo, out, timesteps=timesteps, seed=seed, regions=regions_n, jammers=jammers_n,
             world=loaded, checkpoint_every=checkpoint_every,
             progress=report if bar is not None else None,
-            env_settings={"max_regions": max_regions},
+            env_settings={"max_regions": max_regions}, demonstrations=demos,
         )
     except RlBundleError as exc:
         fail(f"--out: {exc}")
+    except DatasetError as exc:
+        fail(f"--demonstrations: {exc}")
     except OSError as exc:
         fail(f"--out: cannot write {str(out)!r}: {exc.strerror or exc}")
     finally:
         if bar is not None:
             bar.close()
+    _echo_result(out, algo, result)
+
+
+def _echo_result(out: Path, algo: str, result: dict) -> None:
+    """Print the run's summary (budget, wall time, the last episodes, the warm start) as JSON."""
     curve = result["curve"]
     tail = curve["objective"][-20:]
     typer.echo(json.dumps({
@@ -141,4 +171,5 @@ def train(
         "last_episodes_complete_rate": (
             sum(curve["complete"][-20:]) / len(tail) if tail else None
         ),
+        "pretraining": result.get("pretraining"),
     }, indent=2))

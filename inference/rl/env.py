@@ -32,7 +32,7 @@ ENV_DEFAULTS: dict[str, Any] = {
     "max_regions": 10,
     "n_headings": 8,
     "action_repeat": 10,
-    "shaping": "tour",
+    "shaping": "progress",
     "max_decisions_factor": 3.0,
     "reward_scale": 1.0,
 }
@@ -41,6 +41,7 @@ ENV_DEFAULTS: dict[str, Any] = {
 _SEED_LOW = 10**9
 # SINR offsets are divided by this (dB) in the observation: Gamma_min +- 20 dB maps to +-1.
 _SINR_SCALE_DB = 20.0
+_SHAPINGS = ("progress", "tour", "none")
 # Observation layout: 10 entries about the UAV and home, then 5 per target slot.
 _HEAD, _SLOT = 10, 5
 
@@ -122,7 +123,7 @@ class MissionEnv(gym.Env):
         Compass headings of the action space (the Q-learning baseline's, 8).
     action_repeat : int
         1 m env steps per decision (a macro-step of ``action_repeat * step_m``).
-    shaping : {"tour", "none"}
+    shaping : {"progress", "tour", "none"}
         Potential-based shaping (see Notes).
     max_decisions_factor : float
         Episodes are truncated after ``factor * L0 / macro_m`` decisions, with
@@ -168,12 +169,20 @@ class MissionEnv(gym.Env):
        reward alone "stop moving" would be free; with every step charged at
        least a full step, finishing is the only way to stop paying (the
        Q-learning baseline's rule);
-    3. with ``shaping="tour"``, ``gamma Phi(s') - Phi(s)``,
+    3. with ``shaping="progress"`` (the default), ``Phi(s') - Phi(s)``,
        ``Phi(s) = -lambda_1 *`` (nearest-neighbour chain from the UAV through
-       the unvisited targets and home), 0 at completion: potential-based
-       shaping (Ng, Harada and Russell 1999), which leaves the optimal policy
-       unchanged and gives the learner the distance to completion that a
-       discounted return over hundreds of decisions cannot see.
+       the unvisited targets and home), 0 at completion; with
+       ``shaping="tour"``, ``gamma Phi(s') - Phi(s)`` (Ng, Harada and Russell
+       1999). Both are potential-based; "tour" keeps the learner's
+       *discounted* optimum, "progress" keeps objective (5)'s *undiscounted*
+       one (the sum telescopes to ``-Phi(s_0)`` without discount). They
+       differ where it matters: ``(gamma - 1) Phi(s') > 0`` pays every
+       decision spent far from completion (+6 per decision at gamma = 0.99
+       on a 6 km tour), and a discounted return over a mission longer than
+       ``1 / (1 - gamma)`` decisions cannot see that finishing stops the time
+       charge, so under "tour" loitering and finishing are worth nearly the
+       same. Under "progress" a decision towards the next target nets 0, any
+       other heading a loss, and interference is the only other cost.
 
     ``info["objective"]`` carries term 1 alone, so training curves report
     objective (5) itself. The reward is finally multiplied by
@@ -196,7 +205,7 @@ class MissionEnv(gym.Env):
         max_regions: int = 10,
         n_headings: int = 8,
         action_repeat: int = 10,
-        shaping: str = "tour",
+        shaping: str = "progress",
         max_decisions_factor: float = 3.0,
         gamma: float = 0.99,
         reward_scale: float = 1.0,
@@ -213,8 +222,8 @@ class MissionEnv(gym.Env):
         ):
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
                 raise ValueError(f"{name}: expected an integer >= {low}, got {value!r}")
-        if shaping not in ("tour", "none"):
-            raise ValueError(f"shaping: expected 'tour' or 'none', got {shaping!r}")
+        if shaping not in _SHAPINGS:
+            raise ValueError(f"shaping: expected one of {_SHAPINGS}, got {shaping!r}")
         if not (isinstance(max_decisions_factor, (int, float)) and max_decisions_factor >= 1.0):
             raise ValueError(
                 f"max_decisions_factor: expected a number >= 1, got {max_decisions_factor!r}"
@@ -340,8 +349,9 @@ class MissionEnv(gym.Env):
         truncated = not terminated and (truncated or self._decisions >= self.max_decisions)
         phi = 0.0 if terminated else self._potential()
         reward = -(objective + charge) / self._scale
-        if self.shaping == "tour":
-            reward += (self.gamma * phi - self._phi) / self._scale
+        if self.shaping != "none":
+            discount = self.gamma if self.shaping == "tour" else 1.0
+            reward += (discount * phi - self._phi) / self._scale
         reward *= self.reward_scale
         self._phi = phi
         sinr = float(self._obs["sinr_db"][0])
@@ -360,8 +370,8 @@ class MissionEnv(gym.Env):
         return mask
 
     def _potential(self) -> float:
-        """Phi(s) of the class notes, in objective units (0 unless shaping is "tour")."""
-        if self.shaping != "tour":
+        """Phi(s) of the class notes, in objective units (0 with shaping "none")."""
+        if self.shaping == "none":
             return 0.0
         here = self.mission_env.position
         return -self._lam * _tour_length(here, self._targets[self._unvisited()], self._home)

@@ -15,6 +15,7 @@ resumed run is not bit-identical to an uninterrupted one (docs/design.md,
 
 from __future__ import annotations
 
+import os
 import shutil
 import time
 from collections.abc import Callable
@@ -54,7 +55,8 @@ DEFAULT_HYPERPARAMS: dict[str, dict[str, Any]] = {
     "dqn": {
         "learning_rate": 1e-4, "buffer_size": 100_000, "learning_starts": 1000,
         "batch_size": 64, "train_freq": 4, "gradient_steps": 1,
-        "target_update_interval": 2000, "exploration_fraction": 0.3,
+        "target_update_interval": 2000, "exploration_initial_eps": 1.0,
+        "exploration_fraction": 0.3,
         "exploration_final_eps": 0.05, "gamma": 0.999,
     },
 }
@@ -134,7 +136,7 @@ def _versions() -> dict[str, str]:
 
 
 def _wanted_run(algo, timesteps, seed, regions, jammers, checkpoint_every, hyperparameters,
-                env_settings, world=None) -> dict[str, Any]:
+                env_settings, world=None, demonstrations=None) -> dict[str, Any]:
     """Check :func:`train_policy`'s arguments; return the run's manifest entries."""
     if algo not in ALGOS:
         raise ValueError(f"algo: expected one of {ALGOS}, got {algo!r}")
@@ -155,11 +157,47 @@ def _wanted_run(algo, timesteps, seed, regions, jammers, checkpoint_every, hyper
         "algo": algo, "seed": int(seed),
         # "world" only when given: a bundle without one was trained in the paper's world
         "training": {"regions": _count(regions), "jammers": _count(jammers),
-                     **({} if world is None else {"world": world.to_dict()})},
+                     **({} if world is None else {"world": world.to_dict()}),
+                     # only when given: a bundle without one started from random weights
+                     **_demonstrations_entry(demonstrations)},
         "env": env,
         "net_arch": DEFAULT_NET_ARCH[algo],
         "hyperparameters": {**DEFAULT_HYPERPARAMS[algo], **(hyperparameters or {})},
     }
+
+
+def _demonstrations_entry(demonstrations) -> dict[str, Any]:
+    """Return the manifest's ``training.demonstrations`` entry (empty without a dataset)."""
+    if demonstrations is None:
+        return {}
+    if isinstance(demonstrations, (str, os.PathLike)):
+        demonstrations = {"dataset": demonstrations}
+    unknown = set(demonstrations) - {"dataset", "missions"}
+    if "dataset" not in demonstrations or unknown:
+        raise ValueError(f"demonstrations: expected a dataset path or {{'dataset': PATH, "
+                         f"'missions': int}}, got {demonstrations!r}")
+    missions = demonstrations.get("missions")
+    if missions is not None and (isinstance(missions, bool) or not isinstance(
+            missions, (int, np.integer)) or missions < 1):
+        raise ValueError(f"demonstrations: 'missions' expected an integer >= 1 or None, "
+                         f"got {missions!r}")
+    return {"demonstrations": {"dataset": str(Path(demonstrations["dataset"]).resolve()),
+                               "missions": None if missions is None else int(missions)}}
+
+
+def _warm_start(model, wanted: dict[str, Any]) -> dict[str, Any] | None:
+    """Behaviour-clone ``model`` on the run's demonstrations; return the pretraining record."""
+    entry = wanted["training"].get("demonstrations")
+    if entry is None:
+        return None
+    from gdbn.inference.rl.demonstrations import demonstration_samples, pretrain_policy
+
+    t0 = time.perf_counter()
+    samples = demonstration_samples(entry["dataset"], wanted["env"],
+                                    float(wanted["hyperparameters"]["gamma"]), entry["missions"])
+    with limit_threads(1):
+        fit = pretrain_policy(model, samples, seed=wanted["seed"])
+    return {**samples["record"], **fit, "wall_time_s": round(time.perf_counter() - t0, 3)}
 
 
 def _count(value) -> int | list[int]:
@@ -171,16 +209,21 @@ def _count(value) -> int | list[int]:
 
 
 def _start(out: Path, wanted: dict[str, Any]) -> tuple[Any, int, float, dict[str, list]]:
-    """Build a fresh model, or resume the latest bundle in ``out``.
+    """Build a fresh model (warm-started from demonstrations if any), or resume ``out``'s.
 
     Returns the model, the timesteps already done, the wall time already
     spent and the training curve so far; ``wanted`` takes the resumed run's
-    network and hyper-parameters.
+    network, hyper-parameters and pretraining record.
     """
     latest = _latest(out)
     if latest is None:
         curve: dict[str, list] = {"timestep": [], "return": [], "objective": [], "complete": []}
-        return build_model(wanted, wanted["seed"]), 0, 0.0, curve
+        t0 = time.perf_counter()
+        model = build_model(wanted, wanted["seed"])
+        pretraining = _warm_start(model, wanted)
+        if pretraining is not None:
+            wanted["pretraining"] = pretraining
+        return model, 0, time.perf_counter() - t0, curve
     previous = read_manifest(latest, wanted["algo"])
     _check_same_run(previous, wanted)
     done = int(previous["timesteps"])
@@ -188,7 +231,20 @@ def _start(out: Path, wanted: dict[str, Any]) -> tuple[Any, int, float, dict[str
     resume_seed = int(np.random.SeedSequence([wanted["seed"], done]).generate_state(1)[0] >> 1)
     model, previous = load_bundle(latest, wanted["algo"], seed=resume_seed)
     wanted.update(net_arch=previous["net_arch"], hyperparameters=previous["hyperparameters"])
+    if "pretraining" in previous:
+        wanted["pretraining"] = previous["pretraining"]
     return model, done, float(previous["wall_time_s"]), previous["curve"]
+
+
+def _save_checkpoint(model, root: Path, manifest: dict[str, Any]) -> None:
+    """Write ``root/step-<n>`` (via a temporary name) and drop the older checkpoints."""
+    name = f"step-{model.num_timesteps:012d}"
+    tmp = root / f".{name}.tmp"
+    save_bundle(model, tmp, manifest)
+    replace_dir(tmp, root / name)
+    for old in root.glob("step-*"):  # keep only the newest complete checkpoint
+        if old.name != name:
+            shutil.rmtree(old)
 
 
 def train_policy(
@@ -204,6 +260,7 @@ def train_policy(
     progress: Callable[[int, int], None] | None = None,
     hyperparameters: dict[str, Any] | None = None,
     env_settings: dict[str, Any] | None = None,
+    demonstrations: str | os.PathLike[str] | dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Train (or resume) a PPO/DQN baseline on missions of the prior and write its bundle.
 
@@ -229,6 +286,11 @@ def train_policy(
     hyperparameters, env_settings : dict, optional
         Overrides of :data:`DEFAULT_HYPERPARAMS` and
         :data:`~gdbn.inference.rl.env.ENV_DEFAULTS`.
+    demonstrations : path or dict, optional
+        A ``gdbn generate`` dataset (or ``{"dataset": PATH, "missions": K}``
+        for its first K missions) whose H1 demonstrations warm-start a fresh
+        run by behaviour cloning (:mod:`gdbn.inference.rl.demonstrations`);
+        recorded as ``training.demonstrations``, the fit as ``pretraining``.
 
     Returns
     -------
@@ -238,7 +300,7 @@ def train_policy(
     """
     out = Path(out)
     wanted = _wanted_run(algo, timesteps, seed, regions, jammers, checkpoint_every,
-                         hyperparameters, env_settings, world)
+                         hyperparameters, env_settings, world, demonstrations)
     model, done, wall0, curve = _start(out, wanted)
     t0 = time.perf_counter()
 
@@ -251,15 +313,8 @@ def train_policy(
     def save(kind: str) -> None:
         if kind == "final":
             save_bundle(model, out, manifest())
-            return
-        root = out / _CHECKPOINTS
-        name = f"step-{model.num_timesteps:012d}"
-        tmp = root / f".{name}.tmp"
-        save_bundle(model, tmp, manifest())
-        replace_dir(tmp, root / name)
-        for old in root.glob("step-*"):  # keep only the newest complete checkpoint
-            if old.name != name:
-                shutil.rmtree(old)
+        else:
+            _save_checkpoint(model, out / _CHECKPOINTS, manifest())
 
     report = None if progress is None else (lambda n: progress(n, int(timesteps)))
     if done < timesteps:
