@@ -47,6 +47,8 @@ def _train_rl(root: Path, given: dict[str, str]) -> tuple[dict[str, str], float]
     t0 = time.perf_counter()
     jobs = [subprocess.Popen([sys.executable, "-m", "gdbn.cli", "rl", "train", "--algo", algo,
                               "--timesteps", str(RL_TIMESTEPS), "--seed", "0", *RL_MISSIONS,
+                              # warm start from the demonstrations the world model learns from
+                              "--demonstrations", str(root / "data"),
                               "--out", dirs[algo], "--no-progress"])
             for algo in dirs if algo not in given]
     for job in jobs:

@@ -37,28 +37,36 @@ from gdbn.inference.rl.bundle import (
 )
 from gdbn.inference.rl.env import ENV_DEFAULTS
 
-__all__ = ["DEFAULT_HYPERPARAMS", "DEFAULT_NET_ARCH", "train_policy"]
+__all__ = ["DEFAULT_HYPERPARAMS", "DEFAULT_NET_ARCH", "WARM_START_HYPERPARAMS", "train_policy"]
 
 # A baseline in its library's customary settings: SB3's defaults (vf_coef and
-# max_grad_norm are SB3's, listed so tuning can vary them), with gamma 0.999
-# because a mission lasts ~300-400 decisions, a smaller PPO rollout, and DQN's
-# exploration and target-update schedules scaled to budgets of 10^5
-# timesteps. benchmarks/tune_rl.py reruns the search on training seeds only;
-# at 40k decisions no PPO candidate (reward scale 1 or 0.05) completed a
-# training mission, so nothing there yet justifies changing these.
+# max_grad_norm are SB3's, listed so tuning can vary them), a smaller PPO
+# rollout, and DQN's exploration and target-update schedules scaled to budgets
+# of 10^5 timesteps. gamma 0.99: under the env's "progress" shaping a decision
+# towards the next target nets 0 and every other costs, so the learner needs no
+# horizon of a whole mission (benchmarks/tune_rl.py; the earlier 0.999 with
+# gamma Phi' - Phi shaping completed none of the tuning missions at 30k
+# decisions, nor did PPO any suite mission at 300k).
 DEFAULT_HYPERPARAMS: dict[str, dict[str, Any]] = {
     "ppo": {
         "learning_rate": 3e-4, "n_steps": 1024, "batch_size": 64, "n_epochs": 10,
-        "gamma": 0.999, "gae_lambda": 0.95, "clip_range": 0.2, "ent_coef": 0.01,
+        "gamma": 0.99, "gae_lambda": 0.95, "clip_range": 0.2, "ent_coef": 0.01,
         "vf_coef": 0.5, "max_grad_norm": 0.5,
     },
     "dqn": {
         "learning_rate": 1e-4, "buffer_size": 100_000, "learning_starts": 1000,
         "batch_size": 64, "train_freq": 4, "gradient_steps": 1,
         "target_update_interval": 2000, "exploration_initial_eps": 1.0,
-        "exploration_fraction": 0.3,
-        "exploration_final_eps": 0.05, "gamma": 0.999,
+        "exploration_fraction": 0.3, "exploration_final_eps": 0.05, "gamma": 0.99,
     },
+}
+# With a behaviour-cloned start DQN explores little: epsilon-random flights from
+# 1.0 would fill the replay buffer with everything but the cloned policy's
+# transitions and wash it out before the TD targets catch up (tune_rl.py).
+# Applied under the run's explicit overrides, recorded in the manifest.
+WARM_START_HYPERPARAMS: dict[str, dict[str, Any]] = {
+    "ppo": {},
+    "dqn": {"exploration_initial_eps": 0.1, "exploration_fraction": 0.1},
 }
 DEFAULT_NET_ARCH: dict[str, Any] = {"ppo": {"pi": [64, 64], "vf": [64, 64]}, "dqn": [64, 64]}
 _CHECKPOINTS = "checkpoints"
@@ -162,7 +170,9 @@ def _wanted_run(algo, timesteps, seed, regions, jammers, checkpoint_every, hyper
                      **_demonstrations_entry(demonstrations)},
         "env": env,
         "net_arch": DEFAULT_NET_ARCH[algo],
-        "hyperparameters": {**DEFAULT_HYPERPARAMS[algo], **(hyperparameters or {})},
+        "hyperparameters": {**DEFAULT_HYPERPARAMS[algo],
+                            **(WARM_START_HYPERPARAMS[algo] if demonstrations else {}),
+                            **(hyperparameters or {})},
     }
 
 
