@@ -20,9 +20,15 @@ completion %, pooled interference / the unaware tour's on the same scenarios
 (over all flights, and over the completed ones against the unaware tour on the
 same missions), mean path length / the unaware tour's.
 
+The behaviour-cloned candidates clone the demonstrations the bai agent learns
+from (``gdbn generate --missions 1000 --regions 10 --jammers 3 --seed 0``;
+generated into a temporary directory unless ``--demonstrations DATA`` names
+one).
+
 Usage: ``python -m benchmarks.tune_rl [--quick] [--timesteps N] [--workers 2]
-[--only NAME ...]``. ``--quick``: 30_000 decisions per candidate and 2 seeds
-per point (28 missions); full: 300_000 (the suite's budget) and 5 (70).
+[--demonstrations DATA] [--only NAME ...]``. ``--quick``: 30_000 decisions
+per candidate and 2 seeds per point (28 missions); full: 300_000 (the suite's
+budget) and 5 (70).
 """
 
 from __future__ import annotations
@@ -30,6 +36,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -145,6 +152,9 @@ def _summary(name: str, flights: list[dict], unaware: list[dict]) -> dict:
                                               if iu_done > 0 else None),
         "length_vs_unaware": (sum(f["len"] for f in flights)
                               / sum(u["len"] for u in unaware)),
+        # completion per suite point, in POINTS order (where the learner fails)
+        "complete_by_point": [float(np.mean(c)) for c in np.array_split(
+            [f["complete"] for f in flights], len(POINTS))],
     }
 
 
@@ -189,10 +199,25 @@ def _table(result: dict) -> str:
             f"{100 * r['complete']:6.0f} {num(r['interference_vs_unaware'], '7.2f')} "
             f"{num(r['interference_vs_unaware_completed'], '11.2f')} "
             f"{r['length_vs_unaware']:8.2f}")
+    lines.append("")
+    lines.append(f"{'completion % by point':28s} " + " ".join(
+        f"{f'N{n}J{j}':>6s}" for n, j in POINTS))
+    for r in result["rows"]:
+        lines.append(f"{r['candidate']:28s} " + " ".join(
+            f"{100 * c:6.0f}" for c in r["complete_by_point"]))
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> int:
+def _generate_demonstrations(root: str) -> str:
+    """Write the bai agent's demonstrations (``gdbn generate``, K = 1000) under ``root``."""
+    out = str(Path(root) / "demonstrations")
+    subprocess.run([sys.executable, "-m", "gdbn.cli", "generate", "--missions", "1000",
+                    "--regions", "10", "--jammers", "3", "--seed", "0", "--workers", "2",
+                    "--out", out, "--no-progress"], check=True, stdout=subprocess.DEVNULL)
+    return out
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--timesteps", type=int, default=None)
@@ -203,15 +228,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", default=None, help="also write the full result here")
     parser.add_argument("--demonstrations", default=None,
                         help="`gdbn generate --missions 1000 --regions 10 --jammers 3 --seed 0` "
-                             "dataset for the behaviour-cloned candidates")
+                             "dataset for the behaviour-cloned candidates (default: generated)")
     args = parser.parse_args(argv)
-    result = run(args.quick, args.timesteps, args.workers, args.seed, args.only, args.out,
-                 args.demonstrations)
+    with tempfile.TemporaryDirectory() as tmp:
+        cloned = any("demonstrations" in (c[4] if len(c) > 4 else {}) for c in CANDIDATES
+                     if not args.only or c[0] in args.only)
+        demos = args.demonstrations or (_generate_demonstrations(tmp) if cloned else None)
+        result = run(args.quick, args.timesteps, args.workers, args.seed, args.only, args.out,
+                     demos)
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
     print(_table(result))
-    return 0
+    return result["rows"]
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    main()
