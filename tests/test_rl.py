@@ -489,3 +489,35 @@ def test_rl_train_with_demonstrations_records_them_and_refuses_another_dataset(d
     r = invoke(*args[:-3], "--out", tmp_path / "other", "--no-progress",
                "--demonstration-missions", 2)
     assert r.exit_code == 2 and "--demonstration-missions" in r.output
+
+
+# ------------------------------------------------------------ tuning script
+
+
+def test_tune_rl_scores_on_the_suites_points_with_seeds_it_never_uses():
+    from benchmarks import tune_rl
+    from gdbn.inference.evaluation_suite import load_suite, plan_tasks
+
+    tasks = plan_tasks(load_suite("paper"))
+    points = list(dict.fromkeys((t["point"], t["regions"], t["jammers"]) for t in tasks))
+    assert [(n, j) for _, n, j in points] == tune_rl.POINTS
+    scenarios = tune_rl.tuning_scenarios(tune_rl.FULL_SEEDS)
+    seeds = {s for *_, s in scenarios}
+    assert len(seeds) == len(scenarios) == len(tune_rl.POINTS) * tune_rl.FULL_SEEDS
+    assert not seeds & {t["scenario_seed"] for t in tasks}
+    # bench_agent's seeds start at 200_000, the agent's tuning uses 500_000..599_999
+    assert all(600_000 <= s < 1_000_000 for s in seeds)
+
+
+def test_tune_rl_candidates_are_valid_training_settings():
+    from benchmarks import tune_rl
+    from gdbn.inference.rl.training import _wanted_run
+
+    for name, algo, hyper, env, *extra in tune_rl.CANDIDATES:
+        kwargs = {**tune_rl.SUITE_MISSIONS, **(extra[0] if extra else {})}
+        demos = {"dataset": "d", "missions": kwargs["demonstrations"]} if (
+            "demonstrations" in kwargs) else None
+        wanted = _wanted_run(algo, kwargs.get("timesteps", 10), 0, kwargs["regions"],
+                             kwargs["jammers"], 10, hyper, {**tune_rl.SUITE_ENV, **env},
+                             demonstrations=demos)
+        assert wanted["env"]["max_regions"] == 30, name
