@@ -68,6 +68,10 @@ CANDIDATES: list[tuple] = [
     ("ppo-bc200", "ppo", {"gamma": 0.99}, {}, {"demonstrations": 200}),
     ("dqn-bc200", "dqn", {"gamma": 0.99, "exploration_initial_eps": 0.1,
                           "exploration_fraction": 0.1}, {}, {"demonstrations": 200}),
+    ("dqn-bc200-only", "dqn", {"gamma": 0.99, "learning_starts": 10}, {},
+     {"demonstrations": 200, "timesteps": 1}),
+    ("dqn-bc200-lr1e-5", "dqn", {"gamma": 0.99, "learning_rate": 1e-5}, {},
+     {"demonstrations": 200}),
     # all 1000 demonstrations: the bai agent's information
     ("ppo-bc1000-only", "ppo", {"gamma": 0.99}, {}, {"demonstrations": 1000, "timesteps": 1}),
     ("dqn-bc1000-only", "dqn", {"gamma": 0.99, "exploration_initial_eps": 0.1,

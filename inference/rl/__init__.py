@@ -3,9 +3,11 @@
 This subpackage owns the learned baselines of issue 15: the jammer-blind
 mission environment they observe (:mod:`~gdbn.inference.rl.env`), their
 safetensors bundles (:mod:`~gdbn.inference.rl.bundle`), training with
-checkpoints (:mod:`~gdbn.inference.rl.training`) and flights that write run
-records (:mod:`~gdbn.inference.rl.flight`). Stable-Baselines3 is the
-optional ``[rl]`` extra; the environment alone needs only gymnasium.
+checkpoints (:mod:`~gdbn.inference.rl.training`), the behaviour-cloning warm
+start from expert demonstrations (:mod:`~gdbn.inference.rl.demonstrations`)
+and flights that write run records (:mod:`~gdbn.inference.rl.flight`).
+Stable-Baselines3 is the optional ``[rl]`` extra; the environment alone needs
+only gymnasium.
 """
 
 from importlib import import_module
@@ -18,6 +20,7 @@ _LAZY = {
     "RlBundleError": "bundle", "load_bundle": "bundle", "save_bundle": "bundle",
     "DEFAULT_HYPERPARAMS": "training", "train_policy": "training",
     "RlPolicy": "flight", "fly_rl": "flight",
+    "demonstration_samples": "demonstrations", "pretrain_policy": "demonstrations",
 }
 
 __all__ = ["ENV_DEFAULTS", "MissionEnv", "prior_missions", *_LAZY]
