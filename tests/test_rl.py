@@ -483,6 +483,12 @@ def test_rl_train_with_demonstrations_records_them_and_refuses_another_dataset(d
     # resuming with other demonstrations is another run: refused, naming the entry
     r = invoke(*args[:5], 2000, *args[6:], "--demonstrations", demos)
     assert r.exit_code == 2 and "demonstrations" in r.output, r.output
+    # resuming without them (the dataset is not needed again) keeps the record
+    r = invoke(*args[:5], 1100, *args[6:])
+    assert r.exit_code == 0, r.output
+    resumed = json.loads((out / "manifest.json").read_text())
+    assert resumed["timesteps"] == 2048 and resumed["pretraining"] == manifest["pretraining"]
+    assert resumed["training"] == manifest["training"]
     r = invoke(*args[:-3], "--out", tmp_path / "other", "--no-progress", "--demonstrations",
                tmp_path / "nope")
     assert r.exit_code == 2 and "--demonstrations" in r.output

@@ -241,8 +241,9 @@ def _start(out: Path, wanted: dict[str, Any]) -> tuple[Any, int, float, dict[str
     resume_seed = int(np.random.SeedSequence([wanted["seed"], done]).generate_state(1)[0] >> 1)
     model, previous = load_bundle(latest, wanted["algo"], seed=resume_seed)
     wanted.update(net_arch=previous["net_arch"], hyperparameters=previous["hyperparameters"])
-    if "pretraining" in previous:
+    if "pretraining" in previous:  # a resumed warm-started run keeps its record
         wanted["pretraining"] = previous["pretraining"]
+        wanted["training"]["demonstrations"] = previous["training"]["demonstrations"]
     return model, done, float(previous["wall_time_s"]), previous["curve"]
 
 
