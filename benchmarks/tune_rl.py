@@ -56,27 +56,29 @@ SUITE_ENV = {"max_regions": 30}
 
 # (name, algo, hyperparameter overrides, env overrides[, train_policy keyword overrides])
 CANDIDATES: list[tuple] = [
-    # the previous defaults: gamma 0.999, shaping gamma Phi' - Phi
-    ("ppo-tour-g0.999", "ppo", {"gamma": 0.999}, {"shaping": "tour"}),
-    ("dqn-tour-g0.999", "dqn", {"gamma": 0.999}, {"shaping": "tour"}),
+    # the previous defaults: gamma 0.999, shaping gamma Phi' - Phi, all 30 target slots
+    ("ppo-tour-g0.999", "ppo", {"gamma": 0.999}, {"shaping": "tour", "target_slots": None}),
+    ("dqn-tour-g0.999", "dqn", {"gamma": 0.999}, {"shaping": "tour", "target_slots": None}),
     # shaping Phi' - Phi (objective (5)'s undiscounted optimum), gamma 0.99
-    ("ppo-progress-g0.99", "ppo", {"gamma": 0.99}, {"shaping": "progress"}),
-    ("dqn-progress-g0.99", "dqn", {"gamma": 0.99}, {"shaping": "progress"}),
-    # behaviour cloning of the first K demonstrations, then RL (DQN: little exploration, so
-    # epsilon-random flights do not wash the cloned policy out of the replay buffer)
-    ("ppo-bc200-only", "ppo", {"gamma": 0.99}, {}, {"demonstrations": 200, "timesteps": 1}),
-    ("ppo-bc200", "ppo", {"gamma": 0.99}, {}, {"demonstrations": 200}),
-    ("dqn-bc200", "dqn", {"gamma": 0.99, "exploration_initial_eps": 0.1,
-                          "exploration_fraction": 0.1}, {}, {"demonstrations": 200}),
-    ("dqn-bc200-only", "dqn", {"gamma": 0.99, "learning_starts": 10}, {},
+    ("ppo-progress-g0.99", "ppo", {"gamma": 0.99}, {"target_slots": None}),
+    ("dqn-progress-g0.99", "dqn", {"gamma": 0.99}, {"target_slots": None}),
+    # behaviour cloning of the first K demonstrations, then RL ("-only": one PPO rollout,
+    # no DQN update). DQN explores from 0.1 after a warm start (WARM_START_HYPERPARAMS)
+    ("ppo-bc200-only", "ppo", {}, {"target_slots": None},
      {"demonstrations": 200, "timesteps": 1}),
-    ("dqn-bc200-lr1e-5", "dqn", {"gamma": 0.99, "learning_rate": 1e-5}, {},
+    ("ppo-bc200", "ppo", {}, {"target_slots": None}, {"demonstrations": 200}),
+    ("dqn-bc200", "dqn", {}, {"target_slots": None}, {"demonstrations": 200}),
+    ("dqn-bc200-only", "dqn", {"learning_starts": 10}, {"target_slots": None},
+     {"demonstrations": 200, "timesteps": 1}),
+    ("dqn-bc200-lr1e-5", "dqn", {"learning_rate": 1e-5}, {"target_slots": None},
      {"demonstrations": 200}),
     # all 1000 demonstrations: the bai agent's information
-    ("ppo-bc1000-only", "ppo", {"gamma": 0.99}, {}, {"demonstrations": 1000, "timesteps": 1}),
-    ("dqn-bc1000-only", "dqn", {"gamma": 0.99, "exploration_initial_eps": 0.1,
-                                "exploration_fraction": 0.1, "learning_starts": 10},
-     {}, {"demonstrations": 1000, "timesteps": 1}),
+    ("ppo-bc1000-only", "ppo", {}, {"target_slots": None},
+     {"demonstrations": 1000, "timesteps": 1}),
+    # the nearest 10 targets observed (the defaults): N = 30 looks like a denser N = 10
+    ("ppo-bc200-only-slots10", "ppo", {}, {}, {"demonstrations": 200, "timesteps": 1}),
+    ("ppo-bc200-slots10", "ppo", {}, {}, {"demonstrations": 200}),
+    ("dqn-bc200-slots10", "dqn", {}, {}, {"demonstrations": 200}),
 ]
 
 

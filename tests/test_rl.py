@@ -527,3 +527,20 @@ def test_tune_rl_candidates_are_valid_training_settings():
                              kwargs["jammers"], 10, hyper, {**tune_rl.SUITE_ENV, **env},
                              demonstrations=demos)
         assert wanted["env"]["max_regions"] == 30, name
+
+
+def test_the_observation_holds_the_nearest_target_slots_only():
+    s = random_scenario(30, 3, 5)
+    env = MissionEnv(s, max_regions=30, target_slots=10)
+    full = MissionEnv(s, max_regions=30)  # no target_slots (older bundles): all 30
+    obs, _ = env.reset()
+    all_slots, _ = full.reset()
+    assert obs.shape == (10 + 5 * 10,) and all_slots.shape == (10 + 5 * 30,)
+    assert env.settings()["target_slots"] == 10 and full.settings()["target_slots"] == 30
+    # the kept slots are the first ten of the full list: the nearest unvisited targets
+    np.testing.assert_array_equal(obs, all_slots[:60])
+    dist = all_slots[10:].reshape(30, 5)[:, 2]
+    assert np.all(np.diff(dist) >= 0) and obs[10:].reshape(10, 5)[:, 2].max() <= dist[10]
+    assert MissionEnv(random_scenario(4, 1, 0), max_regions=5).observation_space.shape == (35,)
+    with pytest.raises(ValueError, match="target_slots"):
+        MissionEnv(s, max_regions=30, target_slots=0)

@@ -87,7 +87,7 @@ def train(
     jammers: Annotated[str | None, typer.Option(
         help="Jammers J per mission or a range LO-HI (default: the world's).")] = None,
     max_regions: Annotated[
-        int, typer.Option(help="Target slots of the observation (the most N it can fly).")
+        int, typer.Option(help="The most targets N of a mission (10 nearest observed).")
     ] = 10,
     world: Annotated[Path | None, WORLD_OPTION] = None,
     checkpoint_every: Annotated[

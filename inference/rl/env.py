@@ -30,6 +30,8 @@ __all__ = ["ENV_DEFAULTS", "MissionEnv", "prior_missions"]
 # Environment settings a trained policy depends on; they go into its manifest.
 ENV_DEFAULTS: dict[str, Any] = {
     "max_regions": 10,
+    # the observation's target slots: the nearest 10 (see MissionEnv); None: max_regions
+    "target_slots": 10,
     "n_headings": 8,
     "action_repeat": 10,
     "shaping": "progress",
@@ -118,7 +120,10 @@ class MissionEnv(gym.Env):
         every reset with the env's ``np_random`` (training; see
         :func:`prior_missions`).
     max_regions : int
-        Target slots of the observation; a mission with more targets is refused.
+        The most targets a mission may have; a mission with more is refused.
+    target_slots : int, optional
+        Target slots of the observation (at most ``max_regions``; None: all
+        ``max_regions``): the nearest unvisited targets first (see Notes).
     n_headings : int
         Compass headings of the action space (the Q-learning baseline's, 8).
     action_repeat : int
@@ -145,7 +150,8 @@ class MissionEnv(gym.Env):
     macro-step, the UAV flies straight at it and lands on it; the decision
     ends early at a visit.
 
-    **Observation** -- ``Box(-inf, inf, (10 + 5 max_regions,), float32)``:
+    **Observation** -- ``Box(-inf, inf, (10 + 5 S,), float32)``, ``S`` the
+    target slots:
     position and start (divided by the area's size), the unit vector from
     the UAV to the start and that distance (divided by the area's diagonal),
     ``(SINR - Gamma_min) / 20 dB`` and its change since the previous
@@ -155,7 +161,12 @@ class MissionEnv(gym.Env):
     are unit vectors rather than raw offsets so every input of the network
     is of order one whatever the distance. Slots list the unvisited targets
     nearest first, then the visited ones, then padding, so the first slot is
-    always the nearest unvisited target. Jammers appear nowhere.
+    always the nearest unvisited target; with more targets than slots the
+    farthest are left out, so a mission of 30 targets looks to the policy like
+    a denser one of ``S`` (a policy cloned from N = 10 demonstrations with 30
+    slots completed none of the tuning missions with N >= 15, since slots it
+    had only seen empty were filled; benchmarks/tune_rl.py). Jammers appear
+    nowhere.
 
     **Reward** (divided by ``lambda_1 * macro_m``, so a free full decision
     costs 1) has three documented terms:
@@ -203,6 +214,7 @@ class MissionEnv(gym.Env):
         missions: Scenario | Callable[[np.random.Generator], Scenario],
         *,
         max_regions: int = 10,
+        target_slots: int | None = None,
         n_headings: int = 8,
         action_repeat: int = 10,
         shaping: str = "progress",
@@ -234,6 +246,12 @@ class MissionEnv(gym.Env):
             raise ValueError(f"reward_scale: expected a number > 0, got {reward_scale!r}")
         self.missions = missions
         self.max_regions = int(max_regions)
+        if target_slots is not None and (isinstance(target_slots, bool) or not isinstance(
+                target_slots, (int, np.integer)) or target_slots < 1):
+            raise ValueError(f"target_slots: expected an integer >= 1 or None, got "
+                             f"{target_slots!r}")
+        # a bundle without the setting (older) observed all max_regions slots
+        self.target_slots = min(int(target_slots or max_regions), self.max_regions)
         self.n_headings = int(n_headings)
         self.action_repeat = int(action_repeat)
         self.shaping = shaping
@@ -245,7 +263,7 @@ class MissionEnv(gym.Env):
         headings[np.abs(headings) < 1e-12] = 0.0  # the DiscreteHeadingWrapper's vectors
         self.headings = headings
         self.action_space = gym.spaces.Discrete(self.n_headings)
-        dim = _HEAD + _SLOT * self.max_regions
+        dim = _HEAD + _SLOT * self.target_slots
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(dim,), dtype=np.float32)
         self.mission_env: UavJammingEnv | None = None
         if isinstance(missions, Scenario):
@@ -255,6 +273,7 @@ class MissionEnv(gym.Env):
         """Return the settings a trained policy depends on (the manifest's ``env`` entry)."""
         return {
             "max_regions": self.max_regions,
+            "target_slots": self.target_slots,
             "n_headings": self.n_headings,
             "action_repeat": self.action_repeat,
             "shaping": self.shaping,
@@ -281,7 +300,7 @@ class MissionEnv(gym.Env):
 
         Returns
         -------
-        observation : ndarray of shape (10 + 5 max_regions,), float32
+        observation : ndarray of shape (10 + 5 target_slots,), float32
         info : dict
         """
         super().reset(seed=seed)
@@ -316,7 +335,7 @@ class MissionEnv(gym.Env):
 
         Returns
         -------
-        observation : ndarray of shape (10 + 5 max_regions,), float32
+        observation : ndarray of shape (10 + 5 target_slots,), float32
         reward : float
             The three terms of the class notes, in units of a free decision.
         terminated : bool
@@ -399,7 +418,7 @@ class MissionEnv(gym.Env):
         dist = np.hypot(*rel.T)
         # unvisited nearest first, then visited nearest first
         order = np.lexsort((dist, ~unvisited))
-        slots = np.zeros((self.max_regions, _SLOT))
+        slots = np.zeros((max(self.max_regions, n), _SLOT))
         slots[:n, 0:2] = rel[order] / np.maximum(dist[order], 1e-9)[:, None]
         slots[:n, 2] = dist[order] / diag
         slots[:n, 3] = ~unvisited[order]
@@ -412,4 +431,5 @@ class MissionEnv(gym.Env):
             (sinr - self._sinr_min) / _SINR_SCALE_DB, dsinr_db / _SINR_SCALE_DB,
             self._decisions / self.max_decisions,
         ]
-        return np.concatenate([np.asarray(head), slots.ravel()]).astype(np.float32)
+        kept = slots[:self.target_slots]  # the nearest (unvisited first): the farthest dropped
+        return np.concatenate([np.asarray(head), kept.ravel()]).astype(np.float32)

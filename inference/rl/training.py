@@ -157,6 +157,8 @@ def _wanted_run(algo, timesteps, seed, regions, jammers, checkpoint_every, hyper
     if unknown:
         raise ValueError(f"hyperparameters: unknown setting(s) {sorted(unknown)}")
     env = {**ENV_DEFAULTS, **(env_settings or {})}
+    if env["target_slots"] is not None:  # as MissionEnv reads it: never more than max_regions
+        env["target_slots"] = min(env["target_slots"], env["max_regions"])
     most = max(np.atleast_1d(regions))
     if most > env["max_regions"]:
         raise ValueError(f"regions: expected at most max_regions={env['max_regions']} "
