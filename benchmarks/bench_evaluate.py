@@ -30,7 +30,9 @@ import time
 from pathlib import Path
 
 OUT = Path("out/bench/evaluate")
-# decisions per learned baseline (benchmarks/tune_rl.py; ~600 decisions/s on a quiet core)
+# decisions per learned baseline (benchmarks/tune_rl.py; ~600 decisions/s on a quiet core),
+# after a behaviour-cloning warm start on the 1000 demonstrations of data/ (~3 min on a
+# quiet core: 638 s for the 306k replayed decisions at load 7.5 on the 2 cores)
 RL_TIMESTEPS = 300_000
 RL_MISSIONS = ("--regions", "5-30", "--jammers", "1-8", "--max-regions", "30")
 
