@@ -163,10 +163,11 @@ class MissionEnv(gym.Env):
     nearest first, then the visited ones, then padding, so the first slot is
     always the nearest unvisited target; with more targets than slots the
     farthest are left out, so a mission of 30 targets looks to the policy like
-    a denser one of ``S`` (a policy cloned from N = 10 demonstrations with 30
-    slots completed none of the tuning missions with N >= 15, since slots it
-    had only seen empty were filled; benchmarks/tune_rl.py). Jammers appear
-    nowhere.
+    a denser one of ``S`` rather than filling slots that a policy cloned from
+    N = 10 demonstrations has only seen empty (benchmarks/tune_rl.py, cloned
+    from 200 missions: with 30 slots 0/2 tuning missions completed at N = 15,
+    with 10 slots 1/2; at N >= 20 neither completes without RL). Jammers
+    appear nowhere.
 
     **Reward** (divided by ``lambda_1 * macro_m``, so a free full decision
     costs 1) has three documented terms:
