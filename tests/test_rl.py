@@ -495,6 +495,11 @@ def test_rl_train_with_demonstrations_records_them_and_refuses_another_dataset(d
     r = invoke(*args[:-3], "--out", tmp_path / "other", "--no-progress",
                "--demonstration-missions", 2)
     assert r.exit_code == 2 and "--demonstration-missions" in r.output
+    # demonstrations of 4 targets do not fit a policy of at most 3
+    r = invoke("rl", "train", "--algo", "ppo", "--timesteps", 10, "--regions", 3,
+               "--max-regions", 3, "--out", tmp_path / "small", "--no-progress",
+               "--demonstrations", demos)
+    assert r.exit_code == 2 and "--demonstrations" in r.output and "max_regions" in r.output
 
 
 # ------------------------------------------------------------ tuning script

@@ -109,7 +109,8 @@ def demonstration_samples(
     Raises
     ------
     gdbn.datasets.storage.DatasetError
-        If ``dataset`` is not a readable dataset.
+        If ``dataset`` is not a readable dataset of H1 demonstrations whose
+        missions fit ``max_regions``.
     """
     from gdbn.datasets.storage import DatasetError, load_dataset
 
@@ -121,7 +122,12 @@ def demonstration_samples(
     for k, demo in enumerate(data.iter_missions(columns=["x", "y"], hypothesis=1)):
         if max_missions is not None and k >= max_missions:
             break
-        env = MissionEnv(demo.scenario(), gamma=gamma, **env_settings)
+        scenario = demo.scenario()
+        if len(scenario.targets) > env_settings.get("max_regions", 10):
+            raise DatasetError(f"dataset: mission {demo.mission_id} has {len(scenario.targets)}"
+                               f" targets, more than the policy's max_regions="
+                               f"{env_settings.get('max_regions', 10)}")
+        env = MissionEnv(scenario, gamma=gamma, **env_settings)
         o, a, g, done = _replay(env, demo.path_xy(1), gamma)
         obs += o
         act += a
