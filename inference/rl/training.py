@@ -44,9 +44,10 @@ __all__ = ["DEFAULT_HYPERPARAMS", "DEFAULT_NET_ARCH", "WARM_START_HYPERPARAMS", 
 # rollout, and DQN's exploration and target-update schedules scaled to budgets
 # of 10^5 timesteps. gamma 0.99: under the env's "progress" shaping a decision
 # towards the next target nets 0 and every other costs, so the learner needs no
-# horizon of a whole mission (benchmarks/tune_rl.py; the earlier 0.999 with
-# gamma Phi' - Phi shaping completed none of the tuning missions at 30k
-# decisions, nor did PPO any suite mission at 300k).
+# horizon of a whole mission. benchmarks/tune_rl.py --quick (28 tuning missions,
+# N 5..30, J 1..8): from scratch at 30k decisions PPO completes 0% and DQN 4%;
+# cloned from 200 demonstrations (gdbn rl train --demonstrations) PPO completes
+# 68% before RL and 86% after 30k decisions of it (every mission at N <= 15).
 DEFAULT_HYPERPARAMS: dict[str, dict[str, Any]] = {
     "ppo": {
         "learning_rate": 3e-4, "n_steps": 1024, "batch_size": 64, "n_epochs": 10,
