@@ -30,7 +30,9 @@ import time
 from pathlib import Path
 
 OUT = Path("out/bench/evaluate")
-# decisions per learned baseline (benchmarks/tune_rl.py; ~600 decisions/s on a quiet core)
+# decisions per learned baseline (benchmarks/tune_rl.py; ~600 decisions/s on a quiet core),
+# after a behaviour-cloning warm start on the 1000 demonstrations of data/ (~3 min on a
+# quiet core: 638 s for the 306k replayed decisions at load 7.5 on the 2 cores)
 RL_TIMESTEPS = 300_000
 RL_MISSIONS = ("--regions", "5-30", "--jammers", "1-8", "--max-regions", "30")
 
@@ -47,6 +49,8 @@ def _train_rl(root: Path, given: dict[str, str]) -> tuple[dict[str, str], float]
     t0 = time.perf_counter()
     jobs = [subprocess.Popen([sys.executable, "-m", "gdbn.cli", "rl", "train", "--algo", algo,
                               "--timesteps", str(RL_TIMESTEPS), "--seed", "0", *RL_MISSIONS,
+                              # warm start from the demonstrations the world model learns from
+                              "--demonstrations", str(root / "data"),
                               "--out", dirs[algo], "--no-progress"])
             for algo in dirs if algo not in given]
     for job in jobs:

@@ -370,3 +370,182 @@ def test_reward_scale_multiplies_the_reward_and_not_the_objective():
         assert r2 == pytest.approx(0.05 * r1, rel=1e-12) and i1["objective"] == i2["objective"]
     with pytest.raises(ValueError, match="reward_scale"):
         MissionEnv(s, reward_scale=0.0)
+
+
+# ------------------------------------------------------------ shaping
+
+
+def test_progress_shaping_telescopes_without_discount_whatever_the_learners_gamma():
+    s = random_scenario(5, 2, 3)
+    totals = []
+    for gamma in (1.0, 0.99):
+        env = MissionEnv(s, gamma=gamma)  # shaping "progress", the default
+        obs, _ = env.reset()
+        total, done = 0.0, False
+        while not done:
+            obs, r, terminated, truncated, _ = env.step(nearest_heading(obs))
+            total += r
+            done = terminated or truncated
+        assert terminated
+        totals.append(total)
+    # the same flight, so the same sum: Phi' - Phi does not depend on gamma (1e-12: rounding)
+    assert totals[1] == pytest.approx(totals[0], rel=1e-12)
+
+
+@pytest.mark.parametrize("shaping, pays", [("progress", False), ("tour", True)])
+def test_standing_still_pays_only_under_discounted_tour_shaping(shaping, pays):
+    # no jammers, so a decision's cost is its distance and the time charge alone
+    s = random_scenario(10, 0, 21)
+    env = MissionEnv(s, gamma=0.99, shaping=shaping)
+    env.reset()
+    stuck = []
+    for _ in range(150):  # heading east until the UAV pushes on the area's east edge
+        before = env.mission_env.position.copy()
+        _, r, terminated, truncated, _ = env.step(0)
+        assert not (terminated or truncated)
+        if np.array_equal(before, env.mission_env.position):
+            stuck.append(r)
+    assert len(stuck) > 10, "the flight never reached the area's edge"
+    if pays:
+        # gamma Phi - Phi = 0.01 |Phi| > the charge of 1: loitering far from completion pays
+        assert min(stuck) > 0.0
+    else:
+        # progress shaping: a decision that moves nothing costs exactly its time charge
+        np.testing.assert_allclose(stuck, -1.0, rtol=0, atol=1e-12)
+
+
+# ------------------------------------------------- demonstrations (warm start)
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demos") / "data"
+    r = invoke("generate", "--missions", 3, "--regions", 4, "--jammers", 2, "--seed", 0,
+               "--shard-size", 2, "--workers", 1, "--out", out, "--no-progress")
+    assert r.exit_code == 0, r.output
+    return out
+
+
+def test_a_replayed_demonstration_follows_the_expert_and_completes(demos):
+    from gdbn.datasets.storage import load_dataset
+    from gdbn.inference.rl.demonstrations import _replay
+
+    for demo in load_dataset(demos).iter_missions(columns=["x", "y"], hypothesis=1):
+        env = MissionEnv(demo.scenario())
+        path = demo.path_xy(1)
+        obs, actions, returns, complete = _replay(env, path, 0.99)
+        assert complete and len(obs) == len(actions) == len(returns) > 10
+        assert set(actions) <= set(range(8))
+        flown = env.mission_env.trajectory
+        gap = np.min(np.hypot(*(flown[:, None, :] - path[None, :, :]).transpose(2, 0, 1)),
+                     axis=1)
+        # 8 headings aimed one macro-step (10 m) ahead: never further than that off the path
+        assert gap.max() <= 10.0
+
+
+def test_cloning_fits_the_demonstrated_headings(demos):
+    from gdbn.inference.rl.bundle import build_model
+    from gdbn.inference.rl.demonstrations import demonstration_samples, pretrain_policy
+    from gdbn.inference.rl.training import _wanted_run
+
+    samples = demonstration_samples(demos, {"max_regions": 10}, 0.99)
+    rec = samples["record"]
+    assert rec["missions"] == 3 and rec["replays_complete"] == 1.0
+    assert samples["observations"].shape == (rec["decisions"], 60)
+    manifest = json.loads((demos / "manifest.json").read_text())
+    assert rec["config_sha256"] == manifest["config_sha256"]
+    for algo in ("ppo", "dqn"):
+        model = build_model(_wanted_run(algo, 10, 0, 4, 2, 10, {}, {}), seed=0)
+        obs = samples["observations"]
+        before = np.mean(model.predict(obs, deterministic=True)[0] == samples["actions"])
+        fit = pretrain_policy(model, samples, seed=0, epochs=20)
+        after = np.mean(model.predict(obs, deterministic=True)[0] == samples["actions"])
+        assert fit["accuracy"] == pytest.approx(after, abs=1e-4)  # rounded to 4 digits
+        # 8 headings: chance is 1/8; 20 epochs over ~900 decisions of 3 missions reach
+        # well above it (measured ~0.7-0.8), a fresh network does not
+        assert after >= 0.5 and after > before + 0.25, (algo, before, after)
+    with pytest.raises(ValueError, match="settings"):
+        pretrain_policy(model, samples, epoch=3)
+
+
+def test_rl_train_with_demonstrations_records_them_and_refuses_another_dataset(demos,
+                                                                               tmp_path):
+    out = tmp_path / "ppo"
+    args = ["rl", "train", "--algo", "ppo", "--timesteps", 100, "--regions", 4,
+            "--jammers", 2, "--out", out, "--no-progress"]
+    r = invoke(*args, "--demonstrations", demos, "--demonstration-missions", 2)
+    assert r.exit_code == 0, r.output
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["training"]["demonstrations"] == {"dataset": str(demos.resolve()),
+                                                      "missions": 2}
+    assert manifest["pretraining"]["missions"] == 2
+    assert json.loads(r.output)["pretraining"]["accuracy"] == manifest["pretraining"]["accuracy"]
+    # resuming with other demonstrations is another run: refused, naming the entry
+    r = invoke(*args[:5], 2000, *args[6:], "--demonstrations", demos)
+    assert r.exit_code == 2 and "demonstrations" in r.output, r.output
+    # resuming without them (the dataset is not needed again) keeps the record
+    r = invoke(*args[:5], 1100, *args[6:])
+    assert r.exit_code == 0, r.output
+    resumed = json.loads((out / "manifest.json").read_text())
+    assert resumed["timesteps"] == 2048 and resumed["pretraining"] == manifest["pretraining"]
+    assert resumed["training"] == manifest["training"]
+    r = invoke(*args[:-3], "--out", tmp_path / "other", "--no-progress", "--demonstrations",
+               tmp_path / "nope")
+    assert r.exit_code == 2 and "--demonstrations" in r.output
+    r = invoke(*args[:-3], "--out", tmp_path / "other", "--no-progress",
+               "--demonstration-missions", 2)
+    assert r.exit_code == 2 and "--demonstration-missions" in r.output
+    # demonstrations of 4 targets do not fit a policy of at most 3
+    r = invoke("rl", "train", "--algo", "ppo", "--timesteps", 10, "--regions", 3,
+               "--max-regions", 3, "--out", tmp_path / "small", "--no-progress",
+               "--demonstrations", demos)
+    assert r.exit_code == 2 and "--demonstrations" in r.output and "max_regions" in r.output
+
+
+# ------------------------------------------------------------ tuning script
+
+
+def test_tune_rl_scores_on_the_suites_points_with_seeds_it_never_uses():
+    from benchmarks import tune_rl
+    from gdbn.inference.evaluation_suite import load_suite, plan_tasks
+
+    tasks = plan_tasks(load_suite("paper"))
+    points = list(dict.fromkeys((t["point"], t["regions"], t["jammers"]) for t in tasks))
+    assert [(n, j) for _, n, j in points] == tune_rl.POINTS
+    scenarios = tune_rl.tuning_scenarios(tune_rl.FULL_SEEDS)
+    seeds = {s for *_, s in scenarios}
+    assert len(seeds) == len(scenarios) == len(tune_rl.POINTS) * tune_rl.FULL_SEEDS
+    assert not seeds & {t["scenario_seed"] for t in tasks}
+    # bench_agent's seeds start at 200_000, the agent's tuning uses 500_000..599_999
+    assert all(600_000 <= s < 1_000_000 for s in seeds)
+
+
+def test_tune_rl_candidates_are_valid_training_settings():
+    from benchmarks import tune_rl
+    from gdbn.inference.rl.training import _wanted_run
+
+    for name, algo, hyper, env, *extra in tune_rl.CANDIDATES:
+        kwargs = {**tune_rl.SUITE_MISSIONS, **(extra[0] if extra else {})}
+        demos = {"dataset": "d", "missions": kwargs["demonstrations"]} if (
+            "demonstrations" in kwargs) else None
+        wanted = _wanted_run(algo, kwargs.get("timesteps", 10), 0, kwargs["regions"],
+                             kwargs["jammers"], 10, hyper, {**tune_rl.SUITE_ENV, **env},
+                             demonstrations=demos)
+        assert wanted["env"]["max_regions"] == 30, name
+
+
+def test_the_observation_holds_the_nearest_target_slots_only():
+    s = random_scenario(30, 3, 5)
+    env = MissionEnv(s, max_regions=30, target_slots=10)
+    full = MissionEnv(s, max_regions=30)  # no target_slots (older bundles): all 30
+    obs, _ = env.reset()
+    all_slots, _ = full.reset()
+    assert obs.shape == (10 + 5 * 10,) and all_slots.shape == (10 + 5 * 30,)
+    assert env.settings()["target_slots"] == 10 and full.settings()["target_slots"] == 30
+    # the kept slots are the first ten of the full list: the nearest unvisited targets
+    np.testing.assert_array_equal(obs, all_slots[:60])
+    dist = all_slots[10:].reshape(30, 5)[:, 2]
+    assert np.all(np.diff(dist) >= 0) and obs[10:].reshape(10, 5)[:, 2].max() <= dist[10]
+    assert MissionEnv(random_scenario(4, 1, 0), max_regions=5).observation_space.shape == (35,)
+    with pytest.raises(ValueError, match="target_slots"):
+        MissionEnv(s, max_regions=30, target_slots=0)

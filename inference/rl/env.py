@@ -30,9 +30,11 @@ __all__ = ["ENV_DEFAULTS", "MissionEnv", "prior_missions"]
 # Environment settings a trained policy depends on; they go into its manifest.
 ENV_DEFAULTS: dict[str, Any] = {
     "max_regions": 10,
+    # the observation's target slots: the nearest 10 (see MissionEnv); None: max_regions
+    "target_slots": 10,
     "n_headings": 8,
     "action_repeat": 10,
-    "shaping": "tour",
+    "shaping": "progress",
     "max_decisions_factor": 3.0,
     "reward_scale": 1.0,
 }
@@ -41,6 +43,7 @@ ENV_DEFAULTS: dict[str, Any] = {
 _SEED_LOW = 10**9
 # SINR offsets are divided by this (dB) in the observation: Gamma_min +- 20 dB maps to +-1.
 _SINR_SCALE_DB = 20.0
+_SHAPINGS = ("progress", "tour", "none")
 # Observation layout: 10 entries about the UAV and home, then 5 per target slot.
 _HEAD, _SLOT = 10, 5
 
@@ -117,12 +120,15 @@ class MissionEnv(gym.Env):
         every reset with the env's ``np_random`` (training; see
         :func:`prior_missions`).
     max_regions : int
-        Target slots of the observation; a mission with more targets is refused.
+        The most targets a mission may have; a mission with more is refused.
+    target_slots : int, optional
+        Target slots of the observation (at most ``max_regions``; None: all
+        ``max_regions``): the nearest unvisited targets first (see Notes).
     n_headings : int
         Compass headings of the action space (the Q-learning baseline's, 8).
     action_repeat : int
         1 m env steps per decision (a macro-step of ``action_repeat * step_m``).
-    shaping : {"tour", "none"}
+    shaping : {"progress", "tour", "none"}
         Potential-based shaping (see Notes).
     max_decisions_factor : float
         Episodes are truncated after ``factor * L0 / macro_m`` decisions, with
@@ -144,7 +150,8 @@ class MissionEnv(gym.Env):
     macro-step, the UAV flies straight at it and lands on it; the decision
     ends early at a visit.
 
-    **Observation** -- ``Box(-inf, inf, (10 + 5 max_regions,), float32)``:
+    **Observation** -- ``Box(-inf, inf, (10 + 5 S,), float32)``, ``S`` the
+    target slots:
     position and start (divided by the area's size), the unit vector from
     the UAV to the start and that distance (divided by the area's diagonal),
     ``(SINR - Gamma_min) / 20 dB`` and its change since the previous
@@ -154,7 +161,13 @@ class MissionEnv(gym.Env):
     are unit vectors rather than raw offsets so every input of the network
     is of order one whatever the distance. Slots list the unvisited targets
     nearest first, then the visited ones, then padding, so the first slot is
-    always the nearest unvisited target. Jammers appear nowhere.
+    always the nearest unvisited target; with more targets than slots the
+    farthest are left out, so a mission of 30 targets looks to the policy like
+    a denser one of ``S`` rather than filling slots that a policy cloned from
+    N = 10 demonstrations has only seen empty (benchmarks/tune_rl.py, cloned
+    from 200 missions: with 30 slots 0/2 tuning missions completed at N = 15,
+    with 10 slots 1/2; at N >= 20 neither completes without RL). Jammers
+    appear nowhere.
 
     **Reward** (divided by ``lambda_1 * macro_m``, so a free full decision
     costs 1) has three documented terms:
@@ -168,12 +181,20 @@ class MissionEnv(gym.Env):
        reward alone "stop moving" would be free; with every step charged at
        least a full step, finishing is the only way to stop paying (the
        Q-learning baseline's rule);
-    3. with ``shaping="tour"``, ``gamma Phi(s') - Phi(s)``,
+    3. with ``shaping="progress"`` (the default), ``Phi(s') - Phi(s)``,
        ``Phi(s) = -lambda_1 *`` (nearest-neighbour chain from the UAV through
-       the unvisited targets and home), 0 at completion: potential-based
-       shaping (Ng, Harada and Russell 1999), which leaves the optimal policy
-       unchanged and gives the learner the distance to completion that a
-       discounted return over hundreds of decisions cannot see.
+       the unvisited targets and home), 0 at completion; with
+       ``shaping="tour"``, ``gamma Phi(s') - Phi(s)`` (Ng, Harada and Russell
+       1999). Both are potential-based; "tour" keeps the learner's
+       *discounted* optimum, "progress" keeps objective (5)'s *undiscounted*
+       one (the sum telescopes to ``-Phi(s_0)`` without discount). They
+       differ where it matters: ``(gamma - 1) Phi(s') > 0`` pays every
+       decision spent far from completion (+6 per decision at gamma = 0.99
+       on a 6 km tour), and a discounted return over a mission longer than
+       ``1 / (1 - gamma)`` decisions cannot see that finishing stops the time
+       charge, so under "tour" loitering and finishing are worth nearly the
+       same. Under "progress" a decision towards the next target nets 0, any
+       other heading a loss, and interference is the only other cost.
 
     ``info["objective"]`` carries term 1 alone, so training curves report
     objective (5) itself. The reward is finally multiplied by
@@ -194,9 +215,10 @@ class MissionEnv(gym.Env):
         missions: Scenario | Callable[[np.random.Generator], Scenario],
         *,
         max_regions: int = 10,
+        target_slots: int | None = None,
         n_headings: int = 8,
         action_repeat: int = 10,
-        shaping: str = "tour",
+        shaping: str = "progress",
         max_decisions_factor: float = 3.0,
         gamma: float = 0.99,
         reward_scale: float = 1.0,
@@ -213,8 +235,8 @@ class MissionEnv(gym.Env):
         ):
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
                 raise ValueError(f"{name}: expected an integer >= {low}, got {value!r}")
-        if shaping not in ("tour", "none"):
-            raise ValueError(f"shaping: expected 'tour' or 'none', got {shaping!r}")
+        if shaping not in _SHAPINGS:
+            raise ValueError(f"shaping: expected one of {_SHAPINGS}, got {shaping!r}")
         if not (isinstance(max_decisions_factor, (int, float)) and max_decisions_factor >= 1.0):
             raise ValueError(
                 f"max_decisions_factor: expected a number >= 1, got {max_decisions_factor!r}"
@@ -225,6 +247,12 @@ class MissionEnv(gym.Env):
             raise ValueError(f"reward_scale: expected a number > 0, got {reward_scale!r}")
         self.missions = missions
         self.max_regions = int(max_regions)
+        if target_slots is not None and (isinstance(target_slots, bool) or not isinstance(
+                target_slots, (int, np.integer)) or target_slots < 1):
+            raise ValueError(f"target_slots: expected an integer >= 1 or None, got "
+                             f"{target_slots!r}")
+        # a bundle without the setting (older) observed all max_regions slots
+        self.target_slots = min(int(target_slots or max_regions), self.max_regions)
         self.n_headings = int(n_headings)
         self.action_repeat = int(action_repeat)
         self.shaping = shaping
@@ -236,7 +264,7 @@ class MissionEnv(gym.Env):
         headings[np.abs(headings) < 1e-12] = 0.0  # the DiscreteHeadingWrapper's vectors
         self.headings = headings
         self.action_space = gym.spaces.Discrete(self.n_headings)
-        dim = _HEAD + _SLOT * self.max_regions
+        dim = _HEAD + _SLOT * self.target_slots
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(dim,), dtype=np.float32)
         self.mission_env: UavJammingEnv | None = None
         if isinstance(missions, Scenario):
@@ -246,6 +274,7 @@ class MissionEnv(gym.Env):
         """Return the settings a trained policy depends on (the manifest's ``env`` entry)."""
         return {
             "max_regions": self.max_regions,
+            "target_slots": self.target_slots,
             "n_headings": self.n_headings,
             "action_repeat": self.action_repeat,
             "shaping": self.shaping,
@@ -272,7 +301,7 @@ class MissionEnv(gym.Env):
 
         Returns
         -------
-        observation : ndarray of shape (10 + 5 max_regions,), float32
+        observation : ndarray of shape (10 + 5 target_slots,), float32
         info : dict
         """
         super().reset(seed=seed)
@@ -307,7 +336,7 @@ class MissionEnv(gym.Env):
 
         Returns
         -------
-        observation : ndarray of shape (10 + 5 max_regions,), float32
+        observation : ndarray of shape (10 + 5 target_slots,), float32
         reward : float
             The three terms of the class notes, in units of a free decision.
         terminated : bool
@@ -340,8 +369,9 @@ class MissionEnv(gym.Env):
         truncated = not terminated and (truncated or self._decisions >= self.max_decisions)
         phi = 0.0 if terminated else self._potential()
         reward = -(objective + charge) / self._scale
-        if self.shaping == "tour":
-            reward += (self.gamma * phi - self._phi) / self._scale
+        if self.shaping != "none":
+            discount = self.gamma if self.shaping == "tour" else 1.0
+            reward += (discount * phi - self._phi) / self._scale
         reward *= self.reward_scale
         self._phi = phi
         sinr = float(self._obs["sinr_db"][0])
@@ -360,8 +390,8 @@ class MissionEnv(gym.Env):
         return mask
 
     def _potential(self) -> float:
-        """Phi(s) of the class notes, in objective units (0 unless shaping is "tour")."""
-        if self.shaping != "tour":
+        """Phi(s) of the class notes, in objective units (0 with shaping "none")."""
+        if self.shaping == "none":
             return 0.0
         here = self.mission_env.position
         return -self._lam * _tour_length(here, self._targets[self._unvisited()], self._home)
@@ -389,7 +419,7 @@ class MissionEnv(gym.Env):
         dist = np.hypot(*rel.T)
         # unvisited nearest first, then visited nearest first
         order = np.lexsort((dist, ~unvisited))
-        slots = np.zeros((self.max_regions, _SLOT))
+        slots = np.zeros((max(self.max_regions, n), _SLOT))
         slots[:n, 0:2] = rel[order] / np.maximum(dist[order], 1e-9)[:, None]
         slots[:n, 2] = dist[order] / diag
         slots[:n, 3] = ~unvisited[order]
@@ -402,4 +432,5 @@ class MissionEnv(gym.Env):
             (sinr - self._sinr_min) / _SINR_SCALE_DB, dsinr_db / _SINR_SCALE_DB,
             self._decisions / self.max_decisions,
         ]
-        return np.concatenate([np.asarray(head), slots.ravel()]).astype(np.float32)
+        kept = slots[:self.target_slots]  # the nearest (unvisited first): the farthest dropped
+        return np.concatenate([np.asarray(head), kept.ravel()]).astype(np.float32)
