@@ -251,3 +251,32 @@ def test_dynamic_demonstrations_keep_the_leg_convention_and_go_into_datasets(tmp
     assert report.written == 1
     steps = pq.read_table(tmp_path / "ds" / "steps" / "part-00000.parquet")
     assert steps.num_rows > 0 and np.isfinite(steps.column("x").to_numpy()).all()
+
+
+def test_the_plan_dictionary_learns_first_arrivals_of_a_dynamic_order(tmp_path):
+    """A re-planned order may pass home twice; Dictionary 1 fits on first arrivals.
+
+    Before, the repeated home made the relabelled order start at node 1 and
+    `gdbn train` refused the dynamic world's 1000-mission dataset (dataset
+    seed 0 holds such orders, e.g. mission 950: [0, 3, 6, 7, 1, 4, 8, 10, 9,
+    2, 0, 5]); the small dataset here checks the fit end to end.
+    """
+    from gdbn.datasets.generate import generate
+    from gdbn.models.plan import PlanDictionary
+    from gdbn.models.plan.data import _first_visits
+
+    np.testing.assert_array_equal(_first_visits(np.array([0, 3, 1, 0, 2])), [0, 3, 1, 2])
+    np.testing.assert_array_equal(
+        _first_visits(np.array([0, 3, 6, 7, 1, 4, 8, 10, 9, 2, 0, 5])),
+        [0, 3, 6, 7, 1, 4, 8, 10, 9, 2, 5])
+    static = np.array([0, 2, 3, 1])
+    assert _first_visits(static) is static  # a permutation is kept as it is
+    from gdbn.datasets.storage import load_dataset
+    from gdbn.models.plan.data import expert_plans
+
+    generate(tmp_path / "ds", missions=6, seed=4, world=_dynamic_world(), workers=1,
+             progress=False)
+    dataset = load_dataset(tmp_path / "ds")
+    plans = expert_plans(dataset)
+    assert all(o[0] == 0 and sorted(o.tolist()) == list(range(len(o))) for _, o in plans)
+    assert PlanDictionary().fit_dataset(dataset).n_missions_ == len(plans) > 0

@@ -25,6 +25,19 @@ __all__ = ["expert_plans", "plans_task"]
 _COLUMNS = ["mission_id", "start_x", "start_y", "targets_x", "targets_y", "h0_order"]
 
 
+def _first_visits(order: np.ndarray) -> np.ndarray:
+    """Return the order of first arrivals (a dynamic mission's flown order may pass home again).
+
+    The expert of a dynamic mission (docs/design.md, "Worlds") re-plans as
+    targets appear and may return home to wait for one, so its flown order
+    can hold node 0 more than once. Eq. (17) scores a permutation of the
+    nodes, so the plan learned is the order in which each node was first
+    reached; a static mission's order is already one and is returned as is.
+    """
+    _, first = np.unique(order, return_index=True)
+    return order if len(first) == len(order) else order[np.sort(first)]
+
+
 def plans_task(task: dict) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
     """Read the expert's H0 plans of one shard of the missions table.
 
@@ -58,7 +71,7 @@ def plans_task(task: dict) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarra
     out = []
     for r in rows:
         nodes = np.column_stack([np.r_[sx[r], tx[r]], np.r_[sy[r], ty[r]]]).astype(np.float64)
-        order = np.asarray(orders[r], dtype=np.int64)
+        order = _first_visits(np.asarray(orders[r], dtype=np.int64))
         if len(order) < 2:
             continue
         live = np.sort(order)
