@@ -315,9 +315,9 @@ def dropout(world):
         seen.localiser.append((int(step), float(sinr_db)))
         return real_observe(self, position_xy, sinr_db, step, heading=heading)
 
-    def detector_step(self, sinr_db):
+    def detector_step(self, sinr_db, nominal_db=None):
         seen.detector.append(float(sinr_db))
-        return real_step(self, sinr_db)
+        return real_step(self, sinr_db, nominal_db)
 
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(JammerLocaliser, "observe", observe)
