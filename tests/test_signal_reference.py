@@ -210,20 +210,36 @@ def test_nominal_threshold_is_calibrated_on_jammer_free_flight(
     assert ev["false_detections"] == 0
 
 
-def test_agent_flies_a_bundle_trained_on_the_deviation(physical_dataset):
+def test_agent_steps_a_bundle_trained_on_the_deviation(physical_dataset):
     """The agent feeds the detector the nominal SINR: a physical-world bundle flies.
 
     Before the agent passed the nominal, a "nominal"-reference detector raised
-    on the first step; the flight must complete and score every finite sample.
+    on the first step. Forty steps of the loop on a physical mission must
+    each be scored (a finite abnormality) by a detector of that reference.
+    (A whole flight there takes minutes: the gated localiser treats every
+    interfered step as a contact, docs/design.md "Worlds".)
     """
+    from gdbn.datasets.env import UavJammingEnv
     from gdbn.datasets.generator import scenario_from_world
-    from gdbn.inference.agent import ActiveInferenceAgent
+    from gdbn.inference.agent import ActiveInferenceAgent, Mission, Observation, step
+    from gdbn.inference.agent.loop import new_state
     from gdbn.models.world import WorldModel
 
     world = load_world(Path(__file__).resolve().parents[1] / PHYSICAL)
     model = WorldModel.fit(physical_dataset.path, random_state=704)
-    assert model.signal.reference_ == "nominal"
-    scenario = scenario_from_world(world.with_counts(regions=5, jammers=2), 5, 2, 706)
-    record = ActiveInferenceAgent(model, n_particles=200, seed=0).fly(scenario)
-    assert record.complete
-    assert len(record.trajectory) > 10
+    scenario = scenario_from_world(world, 5, 2, 706)
+    env = UavJammingEnv(scenario)
+    obs, _ = env.reset(seed=int(scenario.seed))
+    known = scenario.model_copy(update={"jammers": []})
+    mission = Mission.from_world(model, known, env.start_xy, env.targets_xy)
+    settings = ActiveInferenceAgent(model, n_particles=50, seed=0).flight_settings()
+    first = Observation.from_env(obs)
+    state = new_state(mission, settings, first)
+    assert state.belief.detector.reference == "nominal"
+    current = first
+    for _ in range(40):
+        state, action, _ = step(state, current, mission, settings)
+        obs, *_ = env.step(action)
+        current = Observation.from_env(obs)
+    assert len(state.log.abnormality) == 40
+    assert np.isfinite(state.log.abnormality).all()
