@@ -27,14 +27,13 @@ Run ``python -m benchmarks.tune_agent [--quick] [--scenarios 20]``.
 from __future__ import annotations
 
 import argparse
-import inspect
 import tempfile
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
-from benchmarks.tune_table import mark_default, print_table
+from benchmarks.tune_table import mark_default, one_at_a_time, print_table, signature_defaults
 
 SEED_BASE = 500_000
 #: One-at-a-time alternatives to each default (either side of it where it is a number).
@@ -83,14 +82,12 @@ def defaults() -> dict:
     """The agent's current defaults of the swept constants."""
     from gdbn.inference.agent import ActiveInferenceAgent
 
-    p = inspect.signature(ActiveInferenceAgent.__init__).parameters
-    return {k: p[k].default for k in ALTERNATIVES}
+    return signature_defaults(ActiveInferenceAgent, ALTERNATIVES)
 
 
 def grid(quick: bool = False) -> list[dict]:
     """The rows: no change, then each constant's alternatives."""
-    rows = [{}] + [{k: v} for k, alts in ALTERNATIVES.items() for v in alts]
-    return rows[:2] if quick else rows
+    return one_at_a_time(ALTERNATIVES, quick)
 
 
 def main(argv: list[str] | None = None) -> list[dict]:

@@ -31,14 +31,13 @@ Run ``python -m benchmarks.tune_localiser [--quick] [--scenarios 10]``.
 from __future__ import annotations
 
 import argparse
-import inspect
 import tempfile
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from benchmarks.tune_table import mark_default, print_table
+from benchmarks.tune_table import mark_default, one_at_a_time, print_table, signature_defaults
 
 SEED_BASE = 500_000
 ALTERNATIVES = {
@@ -55,14 +54,12 @@ def defaults() -> dict:
     """The localiser's current defaults of the swept options."""
     from gdbn.inference.localisation import JammerLocaliser
 
-    p = inspect.signature(JammerLocaliser.__init__).parameters
-    return {k: p[k].default for k in ALTERNATIVES}
+    return signature_defaults(JammerLocaliser, ALTERNATIVES)
 
 
 def grid(quick: bool = False) -> list[dict]:
     """The rows: no change, then each option's alternatives."""
-    rows = [{}] + [{k: v} for k, alts in ALTERNATIVES.items() for v in alts]
-    return rows[:2] if quick else rows
+    return one_at_a_time(ALTERNATIVES, quick)
 
 
 def replay(world, scenario, record, override: dict) -> dict:

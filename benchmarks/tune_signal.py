@@ -24,13 +24,12 @@ Run ``python -m benchmarks.tune_signal [--quick]``.
 from __future__ import annotations
 
 import argparse
-import inspect
 import tempfile
 from pathlib import Path
 
 import torch
 
-from benchmarks.tune_table import mark_default, print_table
+from benchmarks.tune_table import mark_default, print_table, signature_defaults
 
 SEEDS = {"train": 500_101, "heldout": 500_202, "jammer_free": 500_303}
 PERSISTENCE = (1, 2, 3)
@@ -40,8 +39,7 @@ FALSE_ALARM_PER_KM = (0.02, 0.05, 0.1)
 def _defaults() -> dict:
     from gdbn.models.signal import SignalDictionary
 
-    p = inspect.signature(SignalDictionary.__init__).parameters
-    return {k: p[k].default for k in ("persistence", "false_alarm_per_km")}
+    return signature_defaults(SignalDictionary, ("persistence", "false_alarm_per_km"))
 
 
 def _data(root: Path, quick: bool) -> dict:

@@ -1,18 +1,33 @@
 """The table every ``benchmarks/tune_*.py`` script prints, with the default row marked.
 
 This module owns :func:`print_table` (fixed-width text, one row per setting,
-``*`` in the ``default`` column of the current default) and
-:func:`mark_default`, shared by the tuning scripts so their tables read alike
-and the tests can find the default row.
+``*`` in the ``default`` column of the current default),
+:func:`mark_default`, and the two ways the scripts build their rows: the
+defaults read from a constructor's signature (:func:`signature_defaults`) and
+the one-at-a-time grid around them (:func:`one_at_a_time`); shared so the
+tables read alike and the tests can find the default row.
 """
 
 from __future__ import annotations
 
+import inspect
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any
 
-__all__ = ["mark_default", "print_table"]
+__all__ = ["mark_default", "one_at_a_time", "print_table", "signature_defaults"]
+
+
+def signature_defaults(cls: Callable, names: Iterable[str]) -> dict:
+    """Return the current defaults of ``cls``'s constructor parameters ``names``."""
+    p = inspect.signature(cls.__init__).parameters
+    return {k: p[k].default for k in names}
+
+
+def one_at_a_time(alternatives: Mapping[str, Sequence], quick: bool = False) -> list[dict]:
+    """Return the rows: no change, then each option's alternatives alone (quick: the first two)."""
+    rows = [{}] + [{k: v} for k, alts in alternatives.items() for v in alts]
+    return rows[:2] if quick else rows
 
 
 def _cell(v: Any) -> str:
