@@ -107,17 +107,18 @@ def _world_metrics(scenario: Any, record: Any) -> dict[str, Any]:
         that appeared too late to reach
         (:func:`gdbn.datasets.expert.knowledge.target_outcomes`).
     """
+    import torch
+
     from gdbn.datasets import physics
+    from gdbn.datasets.channel import Channel
     from gdbn.datasets.expert.knowledge import target_outcomes
-    from gdbn.datasets.point_channel import PointChannel
 
     obj = scenario.objective
     traj = np.asarray(record.trajectory, dtype=float).reshape(-1, 2)
-    channel = PointChannel(scenario)
-    floor_db = scenario.channel.sinr_min_db
-    below = sum(bool(physics.sinr_floor_violated(channel.at(float(x), float(y), t).sinr_db,
-                                                 floor_db))
-                for t, (x, y) in enumerate(traj) if t >= 1)
+    below = 0
+    if len(traj) > 1:  # the whole path at once (eq. 4, the channel's true SINR)
+        sinr_db = Channel(scenario).evaluate(torch.from_numpy(traj[1:]), start_step=1).sinr_db
+        below = int(physics.sinr_floor_violated(sinr_db, scenario.channel.sinr_min_db).sum())
     # the expert's rule (gdbn.datasets.expert.knowledge), so "reachable" is defined once
     unreachable = target_outcomes(scenario, traj, record.visited)[1] if len(traj) else ()
     missed = len(scenario.targets) - len(set(record.visited)) - len(unreachable)
