@@ -121,3 +121,46 @@ class Demonstration:
     def n_steps(self) -> int:
         """Number of points T."""
         return int(self.path_xy.shape[0])
+
+
+def flown_fields(
+    path_xy: np.ndarray, trace, legs: list[_Leg], length_m: float, sinr_min_db: float,
+    lambda_distance: float, lambda_interference: float,
+) -> dict:
+    """Return the :class:`Demonstration` fields every expert flight derives from its path.
+
+    Parameters
+    ----------
+    path_xy : ndarray of shape (T, 2)
+        The flown path.
+    trace : gdbn.datasets.channel.ChannelTrace
+        The channel evaluated along ``path_xy``.
+    legs : list of _Leg
+        The flight's legs (waypoints, evasive flag, jammers avoided).
+    length_m : float
+        The path's length as the planner measured it.
+    sinr_min_db, lambda_distance, lambda_interference : float
+        Constraint (5d)'s floor and objective (5)'s weights.
+
+    Returns
+    -------
+    dict
+        ``path_xy``, ``feasible``, ``sinr_db``, ``interference_w``,
+        ``waypoints``, ``leg_evasive``, ``leg_jammers``, ``length_m``,
+        ``total_interference_w`` and ``objective``.
+    """
+    sinr_db = trace.sinr_db.numpy().astype(np.float64)
+    felt = trace.effective_interference_w.numpy().astype(np.float64)
+    total = float(felt.sum())
+    return {
+        "path_xy": path_xy,
+        "feasible": bool(np.all(sinr_db >= sinr_min_db)),
+        "sinr_db": sinr_db,
+        "interference_w": felt,
+        "waypoints": tuple(lg.poly for lg in legs),
+        "leg_evasive": np.array([lg.evasive for lg in legs], dtype=bool),
+        "leg_jammers": tuple(lg.jammers for lg in legs),
+        "length_m": length_m,
+        "total_interference_w": total,
+        "objective": lambda_distance * length_m + lambda_interference * total,
+    }

@@ -58,7 +58,7 @@ import math
 import numpy as np
 
 from gdbn.datasets import physics
-from gdbn.datasets.expert.demonstration import Demonstration, _Leg
+from gdbn.datasets.expert.demonstration import Demonstration, _Leg, flown_fields
 from gdbn.datasets.expert.grid import GridPlanner
 from gdbn.datasets.expert.knowledge import (
     has_target_events,
@@ -545,11 +545,7 @@ class ExpertPlanner:
             # the start point belongs to leg 0: label it like leg 0's first point
             jam_ids[0][0] = jam_ids[1][0]
         path = np.concatenate(chunks)
-        trace = self._channel(h).evaluate(path)
-        sinr_db = trace.sinr_db.numpy().astype(np.float64)
-        felt = trace.effective_interference_w.numpy().astype(np.float64)
         length = float(sum(_polyline_length(lg.poly) for lg in legs))
-        total = float(felt.sum())
         vanished = unreachable = ()
         if has_target_events(self.scenario):  # replan=False on a dynamic mission
             vanished, unreachable = target_outcomes(
@@ -559,19 +555,12 @@ class ExpertPlanner:
             hypothesis=h,
             order=order,
             tour=self.tour(h),
-            path_xy=path,
             leg=np.concatenate(leg_ids),
             leg_jammer=np.concatenate(jam_ids),
             target_at=np.concatenate(targets),
-            feasible=bool(np.all(sinr_db >= self.scenario.channel.sinr_min_db)),
-            sinr_db=sinr_db,
-            interference_w=felt,
-            waypoints=tuple(lg.poly for lg in legs),
-            leg_evasive=np.array([lg.evasive for lg in legs], dtype=bool),
-            leg_jammers=tuple(lg.jammers for lg in legs),
-            length_m=length,
-            total_interference_w=total,
-            objective=self.lambda_distance * length + self.lambda_interference * total,
+            **flown_fields(path, self._channel(h).evaluate(path), legs, length,
+                           self.scenario.channel.sinr_min_db, self.lambda_distance,
+                           self.lambda_interference),
             knowledge=(start_knowledge(self.nodes_xy, self.live, order),),
             vanished=vanished,
             unreachable=unreachable,

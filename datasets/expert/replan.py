@@ -40,7 +40,7 @@ import math
 
 import numpy as np
 
-from gdbn.datasets.expert.demonstration import Demonstration, _Leg
+from gdbn.datasets.expert.demonstration import Demonstration, _Leg, flown_fields
 from gdbn.datasets.expert.knowledge import KnowledgeEntry, target_events, target_outcomes
 from gdbn.datasets.expert.polyline import _polyline_length, resample_polyline
 from gdbn.datasets.tour import distance_matrix, solve_tour
@@ -255,30 +255,18 @@ class _DynamicFlight:
     def demonstration(self) -> Demonstration:
         p, h = self.planner, self.h
         path = np.array(self.points)
-        trace = p._channel(h).evaluate(path)
-        sinr_db = trace.sinr_db.numpy().astype(np.float64)
-        felt = trace.effective_interference_w.numpy().astype(np.float64)
         length = float(sum(_polyline_length(pc.poly) for ps in self.pieces for pc in ps))
-        total = float(felt.sum())
         vanished, unreachable = target_outcomes(p.scenario, path, self.visit_order)
-        legs = self.legs()
         return Demonstration(
             hypothesis=h,
             order=np.array(self.order, dtype=np.int64),
             tour=p.tour(h),
-            path_xy=path,
             leg=np.array(self.leg_of, dtype=np.int64),
             leg_jammer=np.array(self.jam_of, dtype=np.int64),
             target_at=np.array(self.target_at, dtype=np.int64),
-            feasible=bool(np.all(sinr_db >= p.scenario.channel.sinr_min_db)),
-            sinr_db=sinr_db,
-            interference_w=felt,
-            waypoints=tuple(lg.poly for lg in legs),
-            leg_evasive=np.array([lg.evasive for lg in legs], dtype=bool),
-            leg_jammers=tuple(lg.jammers for lg in legs),
-            length_m=length,
-            total_interference_w=total,
-            objective=p.lambda_distance * length + p.lambda_interference * total,
+            **flown_fields(path, p._channel(h).evaluate(path), self.legs(), length,
+                           p.scenario.channel.sinr_min_db, p.lambda_distance,
+                           p.lambda_interference),
             knowledge=tuple(self.knowledge),
             vanished=vanished,
             unreachable=unreachable,
