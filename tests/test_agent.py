@@ -157,6 +157,35 @@ def test_an_arc_posterior_is_skimmed_closed_loop_and_cleared_open_loop():
     assert 0.05 < hit < 0.6
 
 
+def test_the_detour_after_an_entry_stays_in_the_area():
+    # A disk whose gap to the area's bottom edge is closed (centre 46.55 m up,
+    # radius 50 m): a path entering it from the east along the edge cannot
+    # turn round the disk's south side (outside the area) but only the far,
+    # north way. Priced as if the short south way were open, the path along
+    # the edge through the disk looked cheap from just outside it and the UAV
+    # dithered there for 400 steps (paper suite J7, scenario 1 012 017).
+    from gdbn.inference.agent.pricing import _around_disk_m, _closed_loop_penalty
+
+    c, r = np.array([[548.87, 46.55]]), np.array([50.0])
+    x, g = np.array([[567.2, 0.0]]), np.array([[500.0, 0.0]])
+    short = _around_disk_m(x, g, c, r)
+    kept = _around_disk_m(x, g, c, r, area_m=(1000.0, 1000.0))
+    assert short[0] < 80.0  # round the south side, outside the area
+    assert kept[0] > 200.0  # round the north side, inside it
+    # far from every edge the area changes nothing
+    far = np.array([[600.0, 600.0]])
+    np.testing.assert_array_equal(
+        _around_disk_m(x + 500.0, g + 500.0, far, r),
+        _around_disk_m(x + 500.0, g + 500.0, far, r, area_m=(2000.0, 2000.0)))
+    # in the penalty: the path along the edge through the disk is priced with the long detour
+    path = _dense([[568.0, 0.0], [500.0, 0.0]])[None]
+    one = (c, np.ones(1), r)
+    open_pen, _ = _closed_loop_penalty(path, _lengths(path), *one, per_m=10.0, exit_m=2.0)
+    held_pen, _ = _closed_loop_penalty(path, _lengths(path), *one, per_m=10.0, exit_m=2.0,
+                                       area_m=(1000.0, 1000.0))
+    assert held_pen[0] > open_pen[0] + 100.0
+
+
 @pytest.mark.slow
 def test_coming_back_into_the_disk_one_started_in_is_priced_in_full():
     # Inside a disk, retracing to the last clear point and then flying back

@@ -21,6 +21,8 @@ __all__ = ["score"]
 
 
 UNEXPLAINED_KEEP = 64  # unexplained jammed samples remembered (inside_mass_min)
+# how far (m) an arc may stray past the area edge and still be flown (the UAV is held there)
+AREA_TOL_M = 0.5
 
 
 def score(
@@ -76,7 +78,7 @@ def score(
         else:
             penalty, exp_m = _closed_loop_penalty(
                 padded.numpy(), lengths, parts["jammer_xy"].numpy(), w.numpy(),
-                parts["radius_m"].numpy(), per_m, settings.exit_m,
+                parts["radius_m"].numpy(), per_m, settings.exit_m, mission.known.area_m,
             )
             cost = cost + penalty
         exposure = exposure + exp_m
@@ -152,12 +154,17 @@ def _inside_mass(
     return torch.stack(masses), torch.stack(gaps), ds, ins
 
 
-def _around_disk_m(x: np.ndarray, g: np.ndarray, c: np.ndarray, r: np.ndarray) -> np.ndarray:
+def _around_disk_m(
+    x: np.ndarray, g: np.ndarray, c: np.ndarray, r: np.ndarray,
+    area_m: tuple[float, float] | None = None,
+) -> np.ndarray:
     """Shortest length from ``x`` (on a disk's boundary) to ``g`` outside the disk, batched.
 
     Along the arc to the tangent point of ``g`` (the nearer way round), then
     the tangent; the straight distance when it does not cross the disk or when
-    ``g`` is inside it.
+    ``g`` is inside it. With ``area_m`` the way round stays in the mission
+    area: where the nearer arc leaves it (a disk against the area's edge,
+    whose gap to the edge is closed) the UAV, held inside, goes the far way.
     """
     straight = np.hypot(*(g - x).T)
     vg, vx = g - c, x - c
@@ -165,18 +172,37 @@ def _around_disk_m(x: np.ndarray, g: np.ndarray, c: np.ndarray, r: np.ndarray) -
     outside = dg > r
     ratio = np.clip(r / np.maximum(dg, 1e-12), 0.0, 1.0)
     half = np.arccos(ratio)  # angle between c->g and c->tangent point
-    ang = np.arctan2(vx[:, 1], vx[:, 0]) - np.arctan2(vg[:, 1], vg[:, 0])
-    ang = np.abs((ang + np.pi) % (2.0 * np.pi) - np.pi)  # angle between c->x and c->g
+    a_x = np.arctan2(vx[:, 1], vx[:, 0])
+    delta = (a_x - np.arctan2(vg[:, 1], vg[:, 0]) + np.pi) % (2.0 * np.pi) - np.pi
+    ang = np.abs(delta)  # angle between c->x and c->g
     arc = np.clip(ang - half, 0.0, None)
+    if area_m is not None:
+        turn = -np.where(delta >= 0.0, 1.0, -1.0)  # the nearer way turns towards g
+        far = 2.0 * np.pi - ang - half
+        blocked = _arc_leaves_area(c, r, a_x, turn * arc, area_m)
+        free_far = ~_arc_leaves_area(c, r, a_x, -turn * far, area_m)
+        arc = np.where(blocked & free_far, far, arc)
     around = r * arc + np.sqrt(np.maximum(dg * dg - r * r, 0.0))
     # within the visible cap (ang <= half) the straight segment does not cross
     return np.where(outside & (arc > 0), np.maximum(around, straight), straight)
 
 
+def _arc_leaves_area(
+    c: np.ndarray, r: np.ndarray, a0: np.ndarray, sweep: np.ndarray,
+    area_m: tuple[float, float], n: int = 17,
+) -> np.ndarray:
+    """Whether the arcs ``c + r (cos a, sin a)``, a from ``a0`` by ``sweep``, leave the area."""
+    theta = a0[:, None] + sweep[:, None] * np.linspace(0.0, 1.0, n)[None]
+    px = c[:, 0, None] + r[:, None] * np.cos(theta)
+    py = c[:, 1, None] + r[:, None] * np.sin(theta)
+    width, height = area_m
+    tol = AREA_TOL_M
+    return ((px < -tol) | (py < -tol) | (px > width + tol) | (py > height + tol)).any(1)
+
 
 def _closed_loop_penalty(
     paths: np.ndarray, lengths: np.ndarray, xy: np.ndarray, w: np.ndarray, radius: np.ndarray,
-    per_m: float, exit_m: float,
+    per_m: float, exit_m: float, area_m: tuple[float, float] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Return the expected extra cost (m) and metres inside of paths under one jammer's posterior.
 
@@ -205,6 +231,8 @@ def _closed_loop_penalty(
         Posterior particles of one jammer: centres, weights, disk radii.
     per_m, exit_m : float
         Price of a metre inside, and metres flown inside before turning out.
+    area_m : (float, float) or None
+        The mission area the detour after an entry stays in (None: unbounded).
 
     Returns
     -------
@@ -222,7 +250,7 @@ def _closed_loop_penalty(
     hit, ks, k_lo, k_hi, inside, seg_w = window
     mass = inside.to(torch.float32) @ torch.from_numpy(W.astype(np.float32))  # (h, width)
     exposure[hit] = (mass * seg_w).sum(1).numpy()
-    pen = _entry_penalty(paths, lengths, mid, seg, (C, R), window, per_m, exit_m)
+    pen = _entry_penalty(paths, lengths, mid, seg, (C, R), window, per_m, exit_m, area_m)
     out[hit] = pen @ W
     return out, exposure
 
@@ -273,6 +301,7 @@ def _inside_window(mid: np.ndarray, seg: np.ndarray, C: np.ndarray, R: np.ndarra
 def _entry_penalty(
     paths: np.ndarray, lengths: np.ndarray, mid: np.ndarray, seg: np.ndarray,
     disks: tuple[np.ndarray, np.ndarray], window: tuple, per_m: float, exit_m: float,
+    area_m: tuple[float, float] | None = None,
 ) -> np.ndarray:
     """Return the closed-loop extra cost (m) of the paths near the disks, shape (h, M).
 
@@ -317,6 +346,6 @@ def _entry_penalty(
         p_idx = hit[h_idx]
         x = mid[p_idx, k_e]
         s_e = s_end[p_idx, k_e] - 0.5 * seg[p_idx, k_e]
-        L = _around_disk_m(x, paths[p_idx, -1], C[m_idx], R[m_idx])
+        L = _around_disk_m(x, paths[p_idx, -1], C[m_idx], R[m_idx], area_m)
         pen[h_idx, m_idx] += per_m * exit_m + np.maximum(s_e + L - lengths[p_idx], 0.0)
     return pen
