@@ -1,15 +1,19 @@
-"""The localiser with its default arguments reproduces main's outputs bit for bit.
+"""The localiser without the arc move reproduces main's outputs.
 
 The motion, switch-on and type-report options of issue 13 are opt-in: with
 their defaults the localiser must draw the same random numbers and return the
 same estimates as before they existed (the paper world's flights must not
-change). ``tests/data/localiser_reference.json`` was recorded from main's code
-(commit 80c0e32) by running this file as a script::
+change). Issue 14's arc and constraint moves (``arc_move_prob``,
+``constraint_move_prob``, on by default) change the draws on purpose; with
+both 0 every other draw is as before.
+``tests/data/localiser_reference.json`` was recorded from main's code (commit
+80c0e32) by running this file as a script::
 
     .venv/bin/python tests/test_localisation_reference.py --record
 
-Comparisons are exact (``==`` on floats): any change of draw or of arithmetic
-order shows up.
+Floats compare to 1e-9 relative: a change of draw moves them by far more,
+while the last bits of a sum differ between CPUs (vectorised reductions in
+another order; seen as 5e-17 relative on the weight entropy).
 """
 
 import json
@@ -17,6 +21,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 
 from gdbn.datasets.expert import resample_polyline
@@ -80,7 +85,8 @@ def run_case(case: dict, n_particles: int = 300) -> dict:
     )
     xy = resample_polyline(np.asarray(case["path"], dtype=float), 1.0)
     z = simulate_sinr(sc, xy, np.random.default_rng(case["seed"]))
-    loc = JammerLocaliser(sc, n_particles, seed=case["seed"], **case["kwargs"])
+    kwargs = {"arc_move_prob": 0.0, "constraint_move_prob": 0.0, **case["kwargs"]}
+    loc = JammerLocaliser(sc, n_particles, seed=case["seed"], **kwargs)
     n_events = 0
     for t in range(len(xy)):
         n_events += len(loc.observe(xy[t], z[t], t))
@@ -107,16 +113,32 @@ def run_case(case: dict, n_particles: int = 300) -> dict:
     }
 
 
+def _assert_close(got, want, where: str) -> None:
+    """``got == want`` for JSON data, floats to 1e-9 relative (1e-12 absolute)."""
+    if isinstance(want, dict):
+        assert isinstance(got, dict) and set(got) == set(want), where
+        for k in want:
+            _assert_close(got[k], want[k], f"{where}.{k}")
+    elif isinstance(want, list):
+        assert isinstance(got, list) and len(got) == len(want), where
+        for i, (g, w) in enumerate(zip(got, want)):
+            _assert_close(g, w, f"{where}[{i}]")
+    elif isinstance(want, float) and not isinstance(got, bool):
+        assert got == pytest.approx(want, rel=1e-9, abs=1e-12, nan_ok=True), where
+    else:
+        assert got == want, where
+
+
 def _normalise(obj):
     # JSON turns tuples into lists and float keys into strings: compare like with like.
     return json.loads(json.dumps(obj))
 
 
-def test_default_localiser_reproduces_mains_outputs_bit_for_bit():
+def test_localiser_without_the_arc_move_reproduces_mains_outputs():
     reference = json.loads(REFERENCE.read_text())
     assert set(reference) == set(CASES)
     for name, case in CASES.items():
-        assert _normalise(run_case(case)) == reference[name], name
+        _assert_close(_normalise(run_case(case)), reference[name], name)
 
 
 if __name__ == "__main__" and "--record" in sys.argv:

@@ -172,11 +172,13 @@ def _history(loc):
 def test_no_collapse_no_regeneration_and_the_same_flight(second_deg):
     # At the default 1000 particles with moves, the two-touch trace never
     # collapses: no regeneration is tried, and the seeded flight is draw for
-    # draw the one without regeneration.
+    # draw the one without regeneration. (The constraint move draws from the
+    # same proposal inside every move, so it is off in both here.)
     sc = scenario()
     xy = two_touch_path(second_deg)
     z = simulate_sinr(sc, xy, np.random.default_rng(1))
-    kwargs = dict(radius_prior_m=[RADIUS_M], power_prior_w=[0.2, 0.5, 1.0], seed=3)
+    kwargs = dict(radius_prior_m=[RADIUS_M], power_prior_w=[0.2, 0.5, 1.0], seed=3,
+                  constraint_move_prob=0.0)
     on = JammerLocaliser(sc, 1000, **kwargs)
     off = JammerLocaliser(sc, 1000, regenerate=False, **kwargs)
     fly(on, xy, z)
@@ -266,7 +268,9 @@ def test_rejected_regeneration_changes_nothing_and_waits_for_new_jammed_evidence
     nominal = Channel(clear).nominal_sinr_db(torch.tensor(ring)).numpy()
     runs = []
     for regenerate in (True, False):
-        loc = JammerLocaliser(sc, 200, regenerate=regenerate, seed=0)
+        # (the constraint move, which draws from the regeneration proposal in
+        # every move, is off in both)
+        loc = JammerLocaliser(sc, 200, regenerate=regenerate, constraint_move_prob=0.0, seed=0)
         fly(loc, xy, z)
         fly(loc, ring, nominal - 5.0)
         runs.append(loc)

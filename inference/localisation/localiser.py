@@ -113,6 +113,21 @@ class JammerLocaliser(_TrackerUpdates, _Regeneration, _Dynamics):
         mirror axis of the data (the path of a straight pass) instead of a
         random-walk step; this keeps both modes of a mirror-ambiguous
         posterior at their right weights.
+    arc_move_prob : float
+        Per-step probability that a particle of a static gated tracker
+        proposes a rotation about the centroid of its jammed observations
+        instead of a random-walk step. The centres a boundary touch allows
+        lie on an arc of that centroid, a few metres long and a fraction of
+        a metre thick; an isotropic walk small enough to stay on it barely
+        moves along it, which left the particles narrower than the posterior
+        (docs/design.md, "Active sensing"). 0 gives the isotropic walk alone,
+        draw for draw.
+    constraint_move_prob : float
+        Per-step probability that a particle of a static gated tracker
+        proposes a fresh centre from the constraint of its jammed points and
+        boundary contacts (the regeneration proposal, as an independence
+        Metropolis-Hastings move; needs ``regenerate``). It reaches the whole
+        arc in one step. 0 leaves the other moves' draws as without it.
     spawn_min_weight : float
         A jammed observation is explained by a tracker when at least this
         weight of its particles predicts it.
@@ -237,6 +252,8 @@ class JammerLocaliser(_TrackerUpdates, _Regeneration, _Dynamics):
         n_mcmc_steps: int = 8,
         discrete_move_prob: float = 0.2,
         mirror_move_prob: float = 0.2,
+        arc_move_prob: float = 0.5,
+        constraint_move_prob: float = 0.25,
         spawn_min_weight: float = 1e-3,
         explain_tolerance_m: float = 3.0,
         defensive_prob: float = 0.1,
@@ -279,6 +296,14 @@ class JammerLocaliser(_TrackerUpdates, _Regeneration, _Dynamics):
         self.n_mcmc_steps = n_mcmc_steps
         self.discrete_move_prob = float(discrete_move_prob)
         self.mirror_move_prob = float(mirror_move_prob)
+        if not 0.0 <= float(arc_move_prob) <= 1.0:
+            raise LocalisationError(
+                f"arc_move_prob: expected a probability in [0, 1]; got {arc_move_prob!r}")
+        self.arc_move_prob = float(arc_move_prob)
+        if not 0.0 <= float(constraint_move_prob) <= 1.0:
+            raise LocalisationError("constraint_move_prob: expected a probability in [0, 1]; "
+                                    f"got {constraint_move_prob!r}")
+        self.constraint_move_prob = float(constraint_move_prob)
         self.spawn_min_weight = float(spawn_min_weight)
         self.explain_tolerance_m = float(explain_tolerance_m)
         self.defensive_prob = float(defensive_prob)

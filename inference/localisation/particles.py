@@ -213,6 +213,7 @@ class _Tracker:
     spawn_index: int
     pending: list[int] = field(default_factory=list)
     rw_scale: float = 1.0
+    arc_scale: float = 0.02  # radians: the arc move's step (adapted like rw_scale)
     centre: np.ndarray = field(default_factory=lambda: np.zeros(2))
     reach_m: float = math.inf
     theta_star: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)

@@ -34,7 +34,10 @@ from gdbn.datasets import physics
 from gdbn.inference.localisation._common import DTYPE, LOG_2PI, LocalisationError
 from gdbn.inference.localisation.particles import _Tracker, systematic_resample
 
-__all__ = ["collapse_deficit", "collapse_threshold", "sample_constraint_centres"]
+__all__ = [
+    "collapse_deficit", "collapse_threshold", "constraint_log_density",
+    "sample_constraint_centres",
+]
 
 # Share of the proposal given to the box around the jammed points (the defensive
 # component: it covers every centre that jams them all, whatever the contacts
@@ -253,12 +256,24 @@ def sample_constraint_centres(
         Log proposal density given the radius; ``-inf`` where void.
     """
     xy = _draw_components(jammed_xy, contact_xy, gap_m, radius_m, generator)
+    log_q = constraint_log_density(xy, jammed_xy, contact_xy, gap_m, radius_m)
+    return torch.where(torch.isfinite(log_q)[:, None], xy, math.nan), log_q
+
+
+def constraint_log_density(
+    xy: Tensor, jammed_xy: Tensor, contact_xy: Tensor, gap_m: Tensor, radius_m: Tensor
+) -> Tensor:
+    """Log density of :func:`sample_constraint_centres` at ``xy`` (M, 2) given each radius, (M,).
+
+    ``-inf`` where a centre is not finite or leaves a jammed point outside its
+    disk (the proposal's void rows).
+    """
     far = torch.cdist(torch.nan_to_num(xy, nan=math.inf), jammed_xy).max(-1).values
     valid = torch.isfinite(xy).all(-1) & (far <= radius_m)
     log_q = _mixture_log_density(
         torch.where(valid[:, None], xy, 0.0), jammed_xy, contact_xy, gap_m, radius_m
     )
-    return torch.where(valid[:, None], xy, math.nan), torch.where(valid, log_q, -math.inf)
+    return torch.where(valid, log_q, -math.inf)
 
 
 class _Regeneration:
@@ -426,3 +441,33 @@ class _Regeneration:
         # extra set per decade of ESS below P (as after a collapse in smc).
         decades = math.log10(self.n_particles / min(max(ess, 1.0), self.n_particles))
         self._move(k, round(self.n_mcmc_steps * (1.0 + decades)))
+
+    def _constraint_proposal(self, k: int, tr: _Tracker):
+        """Return the independence proposal of a static gated tracker's move (None: none).
+
+        A function ``(xy, r, r_new) -> (xy_new, log q(xy | r) - log q(xy_new |
+        r_new))`` drawing each given particle a centre for its proposed radius
+        from the constraint of the tracker's jammed points and contacts
+        (:func:`sample_constraint_centres`); the density ratio is the
+        Metropolis-Hastings correction of this independence proposal (the
+        radius proposal itself is symmetric). Off with ``constraint_move_prob`` 0, without
+        regeneration, under the physical model, for a moving tracker, and
+        without jammed points of the tracker's own.
+        """
+        if (self.constraint_move_prob <= 0 or not (self.regenerate and self.model.gated)
+                or tr.velocity is not None):
+            return None
+        found = self._contacts(k)
+        if found is None:
+            return None
+        jammed_xy, contact_xy, gap = (torch.from_numpy(a) for a in found[1:])
+        g = self._gen
+
+        def propose(xy: Tensor, r: Tensor, r_new: Tensor) -> tuple[Tensor, Tensor]:
+            new, log_q_new = sample_constraint_centres(jammed_xy, contact_xy, gap, r_new, g)
+            log_q_old = constraint_log_density(xy, jammed_xy, contact_xy, gap, r)
+            # a void draw (NaN, -inf density) is rejected: its ratio is -inf
+            return torch.nan_to_num(new, nan=0.0), torch.where(
+                torch.isfinite(log_q_new), log_q_old - log_q_new, -math.inf)
+
+        return propose

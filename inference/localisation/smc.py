@@ -361,13 +361,21 @@ class _TrackerUpdates:
         """Metropolis sweeps on (jammer_xy, radius_m, power_w) over the full history.
 
         Each particle proposes, independently of its state, either a Gaussian
-        random walk (step scale drawn from {1/4, 1, 4} x an adapted scale) or,
-        with probability ``mirror_move_prob``, its reflection across one of
-        the data's mirror axes (a deterministic involution with unit
-        Jacobian); both proposals are symmetric, so the acceptance ratio is
-        the posterior ratio. The
-        reflection lets a mirror-ambiguous posterior rebalance its two modes,
-        which no local move can.
+        random walk (step scale drawn from {1/4, 1, 4} x an adapted scale),
+        with probability ``arc_move_prob`` (static gated trackers) a rotation
+        about the centroid of the jammed observations (angle scale drawn the
+        same way), with probability ``mirror_move_prob`` its reflection
+        across one of the data's mirror axes (a deterministic involution with
+        unit Jacobian), or, with probability ``constraint_move_prob``, a
+        fresh centre from the constraint of its jammed points and contacts
+        (an independence proposal, corrected by its density ratio). The
+        pivot, the axes and the constraint come from the data and the
+        population before the sweep, fixed during it, so every sweep leaves
+        the posterior invariant. The rotation and the constraint draw move a
+        particle along the thin arc of centres a boundary touch allows,
+        which a walk narrow enough to stay on the arc cannot; the reflection
+        lets a mirror-ambiguous posterior rebalance its two modes, which no
+        local move can.
         """
         n_sweeps = self.n_mcmc_steps if n_sweeps is None else n_sweeps
         if n_sweeps == 0:
@@ -380,6 +388,7 @@ class _TrackerUpdates:
         path_xy, sinr, signal, base = self._gather(k, hist)
         lines = self._mirror_lines(tr, hist)
         xy, r, p, vel = tr.jammer_xy, tr.radius_m, tr.power_w, tr.velocity
+        pivot = self._arc_pivot(tr, hist) if vel is None else None
         data = (path_xy, sinr, signal, base, hist)
         ll = self._loglik(tr, xy, r, p, vel, *data)
         lp = m.log_prior_position(xy)
@@ -390,28 +399,25 @@ class _TrackerUpdates:
         _, cov = _weighted_moments(xy, torch.zeros(n, dtype=DTYPE))
         narrow = math.sqrt(max(float(np.linalg.eigvalsh(cov)[0]), 0.0))
         scale = min(tr.rw_scale, max(narrow, 0.02))
+        arc_scale = tr.arc_scale
+        propose_c = self._constraint_proposal(k, tr)
         accepted = 0.0
         for _ in range(n_sweeps):
-            mult = self._scale_mix[torch.randint(0, 3, (n,), generator=g)]
-            noise = torch.randn((n, 2), generator=g, dtype=DTYPE)
-            xy_new = xy + (scale * mult)[:, None] * noise
-            if lines is not None and self.mirror_move_prob > 0:
-                mirror = torch.rand(n, generator=g, dtype=DTYPE) < self.mirror_move_prob
-                which = torch.randint(0, lines.shape[0], (n,), generator=g)
-                p0, u = lines[which, 0], lines[which, 1]
-                v = xy - p0
-                # A pure reflection: a deterministic involution with unit
-                # Jacobian, accepted with the plain posterior ratio.
-                reflected = p0 + 2.0 * (v * u).sum(-1, keepdim=True) * u - v
-                xy_new = torch.where(mirror[:, None], reflected, xy_new)
-            else:
-                mirror = torch.zeros(n, dtype=torch.bool)
+            xy_new, mult, mirror, rot = self._propose_position(xy, scale, arc_scale, pivot, lines)
             r_new, r_term = m.radius_prior.propose(r, g, self.discrete_move_prob)
             p_new, p_term = m.power_prior.propose(p, g, self.discrete_move_prob)
+            indep = torch.zeros(n, dtype=torch.bool)
+            q_term = torch.zeros(n, dtype=DTYPE)
+            if propose_c is not None:
+                indep = torch.rand(n, generator=g, dtype=DTYPE) < self.constraint_move_prob
+                if bool(indep.any()):
+                    xy_new[indep], q_term[indep] = propose_c(xy[indep], r[indep], r_new[indep])
+                    mirror &= ~indep
+                    rot &= ~indep
             xy_new, vel_new, vel_term = _velocity_step(walk_v, xy_new, vel, scale * mult, mirror)
             lp_new = m.log_prior_position(xy_new)
             ll_new = self._loglik(tr, xy_new, r_new, p_new, vel_new, *data)
-            log_acc = ll_new - ll + lp_new - lp + r_term + p_term + vel_term
+            log_acc = ll_new - ll + lp_new - lp + r_term + p_term + vel_term + q_term
             u_acc = torch.rand(n, generator=g, dtype=DTYPE)
             accept = torch.log(u_acc) < log_acc  # NaN (-inf - -inf) rejects
             xy = torch.where(accept[:, None], xy_new, xy)
@@ -421,19 +427,68 @@ class _TrackerUpdates:
                 vel = torch.where(accept[:, None], vel_new, vel)
             ll = torch.where(accept, ll_new, ll)
             lp = torch.where(accept, lp_new, lp)
-            walk = ~mirror
-            rate = float(accept[walk].to(DTYPE).mean()) if bool(walk.any()) else 0.3
+            rate = _rate(accept, ~mirror & ~rot & ~indep)
             accepted += rate
-            # Adapt the walk's scale between sweeps (each sweep is a valid kernel)
+            # Adapt the scales between sweeps (each sweep is a valid kernel)
             # towards ~30% acceptance.
-            if rate < 0.15:
-                scale *= 0.6
-            elif rate > 0.45:
-                scale *= 1.5
-            scale = min(max(scale, 0.01), 100.0)
+            scale = _adapted(scale, rate, 0.01, 100.0)
+            if pivot is not None and bool(rot.any()):
+                arc_scale = _adapted(arc_scale, _rate(accept, rot), 1e-4, 1.0)
         tr.jammer_xy, tr.radius_m, tr.power_w, tr.velocity, tr.loglik = xy, r, p, vel, ll
         tr.rw_scale = scale
+        tr.arc_scale = arc_scale
         tr.acceptance = accepted / n_sweeps
+
+    def _propose_position(self, xy: Tensor, scale: float, arc_scale: float,
+                          pivot: Tensor | None, lines: Tensor | None):
+        """Draw a sweep's position proposal: ``(xy_new, mult, mirror, rot)``.
+
+        Per particle a random walk at ``scale`` times a multiplier of
+        {1/4, 1, 4} (``mult``), a rotation about ``pivot`` by ``arc_scale``
+        times the same multiplier (``rot``, with ``arc_move_prob``) or a
+        reflection across a mirror line (``mirror``, with ``mirror_move_prob``).
+        """
+        g = self._gen
+        n = xy.shape[0]
+        mult = self._scale_mix[torch.randint(0, 3, (n,), generator=g)]
+        noise = torch.randn((n, 2), generator=g, dtype=DTYPE)
+        xy_new = xy + (scale * mult)[:, None] * noise
+        rot = torch.zeros(n, dtype=torch.bool)
+        if pivot is not None:
+            rot = torch.rand(n, generator=g, dtype=DTYPE) < self.arc_move_prob
+            angle = arc_scale * mult * torch.randn(n, generator=g, dtype=DTYPE)
+            xy_new = torch.where(rot[:, None], _rotate(xy, pivot, angle), xy_new)
+        if lines is not None and self.mirror_move_prob > 0:
+            mirror = torch.rand(n, generator=g, dtype=DTYPE) < self.mirror_move_prob
+            which = torch.randint(0, lines.shape[0], (n,), generator=g)
+            p0, u = lines[which, 0], lines[which, 1]
+            v = xy - p0
+            # A pure reflection: a deterministic involution with unit
+            # Jacobian, accepted with the plain posterior ratio.
+            reflected = p0 + 2.0 * (v * u).sum(-1, keepdim=True) * u - v
+            xy_new = torch.where(mirror[:, None], reflected, xy_new)
+        else:
+            mirror = torch.zeros(n, dtype=torch.bool)
+        return xy_new, mult, mirror, rot & ~mirror
+
+    def _arc_pivot(self, tr: _Tracker, hist: np.ndarray) -> Tensor | None:
+        """Centroid of the jammed observations a static gated tracker explains, shape (2,).
+
+        None when the arc move is off, under the physical model, or without
+        a jammed observation within the largest prior radius of the cloud.
+        """
+        if self.arc_move_prob <= 0 or not self.model.gated:
+            return None
+        st = self._store
+        jam = hist[st.jammed[hist]]
+        if not len(jam):
+            return None
+        mean = tr.jammer_xy.mean(0).numpy()
+        pts = st.xy[jam]
+        near = np.hypot(*(pts - mean).T) <= self._r_max + self.explain_tolerance_m
+        if not near.any():
+            return None
+        return torch.from_numpy(pts[near].mean(0)).to(DTYPE)
 
     def _refresh(self, tr: _Tracker) -> None:
         """Update routing centre/reach and theta* after a change of the particles."""
@@ -498,6 +553,27 @@ class _TrackerUpdates:
                     events.append({"event": "merge", "tracker": k, "into": j})
                     break
         return events
+
+
+def _rotate(xy: Tensor, pivot: Tensor, angle: Tensor) -> Tensor:
+    """Rotate the points ``xy`` (n, 2) about ``pivot`` (2,) by ``angle`` (n,) radians."""
+    v = xy - pivot
+    c, s = torch.cos(angle), torch.sin(angle)
+    return pivot + torch.stack([c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1]], -1)
+
+
+def _rate(accept: Tensor, chosen: Tensor) -> float:
+    """Return the acceptance rate over the ``chosen`` proposals (0.3, the target, if none)."""
+    return float(accept[chosen].to(DTYPE).mean()) if bool(chosen.any()) else 0.3
+
+
+def _adapted(scale: float, rate: float, lo: float, hi: float) -> float:
+    """Shrink a step scale after low acceptance, grow it after high, within [lo, hi]."""
+    if rate < 0.15:
+        scale *= 0.6
+    elif rate > 0.45:
+        scale *= 1.5
+    return min(max(scale, lo), hi)
 
 
 def _velocity_step(walk_v, xy_new, vel, step_m, mirror):
