@@ -6,7 +6,9 @@ repository, so that tuning cannot be rerun exactly. This script is a fresh,
 one-at-a-time sweep around the current defaults of
 :class:`gdbn.inference.localisation.JammerLocaliser` (read from its
 signature): ``theta_star_delta_nats``, ``merge_distance_m``,
-``n_mcmc_steps``, ``ess_threshold``, ``defensive_prob``, ``regenerate``.
+``n_mcmc_steps``, ``ess_threshold``, ``defensive_prob``, ``regenerate``,
+``arc_move_prob`` and ``constraint_move_prob`` (issue 14's moves along the
+arc of centres a touch allows).
 
 It flies the agent once per scenario with its defaults, then replays the
 recorded positions and SINR through a fresh localiser per row (open loop:
@@ -14,8 +16,11 @@ the agent's path does not change with the row, which isolates the
 localiser's options from the agent's reaction to them; the closed loop is
 ``benchmarks/tune_agent.py``'s). Scores, pooled over scenarios, with the one
 matching of :func:`gdbn.inference.matching.match_flight`: encountered
-jammers, missed, spurious estimates, theta* RMSE over the matched ones and
-the fraction of the encountered within 10 m; rows are ranked by fewest
+jammers, missed, spurious estimates, theta* RMSE over the matched ones, the
+fraction of the encountered within 10 m, the RMS posterior spread and the
+coverage of the 90% region over the encountered jammers
+(:func:`gdbn.inference.posterior_region.flight_calibration`), and the
+localiser's milliseconds per replayed step; rows are ranked by fewest
 missed, then RMSE.
 
 Scenarios: ``random_scenario(10, J, 500_000 + i)``, ``J = 1 + i % 5``, i < 10
@@ -32,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -47,6 +53,8 @@ ALTERNATIVES = {
     "ess_threshold": (0.3, 0.7),
     "defensive_prob": (0.05, 0.2),
     "regenerate": (False,),
+    "arc_move_prob": (0.0, 1.0),
+    "constraint_move_prob": (0.0, 0.5),
 }
 
 
@@ -66,6 +74,7 @@ def replay(world, scenario, record, override: dict) -> dict:
     """Localise a recorded flight with the agent's priors and ``override``; match to the truth."""
     from gdbn.inference.localisation import JammerLocaliser
     from gdbn.inference.matching import match_flight
+    from gdbn.inference.posterior_region import flight_calibration
 
     # the agent's priors (Belief.prior, inference/agent/state.py): the motion tokens' types
     tokens = [t for t in world.motion.tokens if t[0] > 0]
@@ -75,22 +84,33 @@ def replay(world, scenario, record, override: dict) -> dict:
     loc = JammerLocaliser(known, n_particles=1000, radius_prior_m=radii,
                           power_prior_w=powers, seed=0, **override)
     traj = np.asarray(record.trajectory, dtype=float)
+    t0 = time.perf_counter()
     for t, (pos, z) in enumerate(zip(traj, record.sinr_db, strict=True)):
         d = traj[t] - traj[t - 1] if t else np.zeros(2)
         heading = d / np.hypot(*d) if t and np.hypot(*d) > 0 else None
         loc.observe(pos, float("nan") if z is None else z, t, heading=heading)
-    est = [e["position"] for e in loc.estimates(flush=True)]
+    estimates = loc.estimates(flush=True)
+    wall_s = time.perf_counter() - t0
+    est = [e["position"] for e in estimates]
     m = match_flight(traj, scenario.jammers, np.reshape(est, (-1, 2)))
     scored = m.encountered & (m.estimate_of >= 0)
+    trackers = []
+    for e in estimates:
+        parts, logw = loc.posterior(e["tracker"])
+        trackers.append({"xy": parts["jammer_xy"].numpy(), "log_weights": logw.numpy()})
+    cal = flight_calibration(trackers, m, [j.position for j in scenario.jammers])
     return {"encountered": int(m.encountered.sum()),
             "missed": int((m.encountered & (m.estimate_of < 0)).sum()),
-            "spurious": int(m.spurious.sum()), "errors": m.error_m[scored].tolist()}
+            "spurious": int(m.spurious.sum()), "errors": m.error_m[scored].tolist(),
+            "spreads": cal["spread_m"][scored].tolist(), "covered": cal["n_covered"],
+            "steps": len(traj), "wall_s": wall_s}
 
 
 def _table(overrides: list[dict], results: list[list[dict]]) -> list[dict]:
     rows = []
     for o, res in zip(overrides, results, strict=True):
         err = np.array([e for r in res for e in r["errors"]])
+        spread = np.array([e for r in res for e in r["spreads"]])
         enc = sum(r["encountered"] for r in res)
         rows.append({
             "change": ", ".join(f"{k} {v}" for k, v in o.items()) or "none",
@@ -99,6 +119,9 @@ def _table(overrides: list[dict], results: list[list[dict]]) -> list[dict]:
             "spurious": sum(r["spurious"] for r in res),
             "rmse_m": float(np.sqrt(np.mean(err**2))) if err.size else float("nan"),
             "within_10m": float((err <= 10).sum() / enc) if enc else float("nan"),
+            "spread_rms_m": float(np.sqrt(np.mean(spread**2))) if spread.size else float("nan"),
+            "coverage_90": sum(r["covered"] for r in res) / enc if enc else float("nan"),
+            "ms_per_step": 1000.0 * sum(r["wall_s"] for r in res) / sum(r["steps"] for r in res),
             "override": o,
         })
     rows.sort(key=lambda r: (r["missed"], r["rmse_m"]))
@@ -141,7 +164,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
         f"Localiser sweep on replayed agent flights, N = 10, seeds {SEED_BASE}.."
         f"{SEED_BASE + n - 1} (defaults {defaults()}); best first",
         rows, ["default", "change", "encountered", "missed", "spurious", "rmse_m",
-               "within_10m"],
+               "within_10m", "spread_rms_m", "coverage_90", "ms_per_step"],
     )
     return rows
 

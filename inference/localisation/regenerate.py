@@ -464,7 +464,15 @@ class _Regeneration:
         g = self._gen
 
         def propose(xy: Tensor, r: Tensor, r_new: Tensor) -> tuple[Tensor, Tensor]:
-            new, log_q_new = sample_constraint_centres(jammed_xy, contact_xy, gap, r_new, g)
+            # The draws are stratified by row (so many from the box, so many from
+            # each annulus ...); shuffled, each particle's proposal is the
+            # mixture whose density the ratio uses. The radius goes with its
+            # draw (the mixture's density is given each row's radius).
+            perm = torch.randperm(len(r_new), generator=g)
+            new, log_q_new = sample_constraint_centres(
+                jammed_xy, contact_xy, gap, r_new[perm], g)
+            inv = torch.argsort(perm)
+            new, log_q_new = new[inv], log_q_new[inv]
             log_q_old = constraint_log_density(xy, jammed_xy, contact_xy, gap, r)
             # a void draw (NaN, -inf density) is rejected: its ratio is -inf
             return torch.nan_to_num(new, nan=0.0), torch.where(
