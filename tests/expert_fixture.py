@@ -1,9 +1,13 @@
 """Digests of the event-free expert's demonstrations and flights (a test helper).
 
-``tests/data/expert_static_fixture.json`` holds these digests as the code
-before re-planning existed computed them (made once with
-:func:`make_fixture` on that code): missions without target events must keep
-giving byte-identical demonstrations and flights.
+``tests/data/expert_static_fixture.json`` holds these digests: missions
+without target events must keep giving the demonstrations and flights of the
+code before re-planning existed. They were made with :func:`make_fixture` on
+that code, and made again (commit after 8534431) on code shown byte-identical
+to it there, once float arrays hash as float32 and float numbers as 12
+significant digits: the last bit of a float64 differs between CPUs (the SIMD
+``log10`` of the SINR in dB differed on a newer machine), a float32 rounding
+of it almost never (a chance of about 1e-9 per element).
 """
 
 from __future__ import annotations
@@ -50,7 +54,10 @@ def mission(key: str):
 
 
 def _sha(array) -> str:
-    a = np.ascontiguousarray(np.asarray(array))
+    a = np.asarray(array)
+    if a.dtype.kind == "f":
+        a = a.astype(np.float32)
+    a = np.ascontiguousarray(a)
     return hashlib.sha256(str(a.dtype).encode() + str(a.shape).encode() + a.tobytes()).hexdigest()
 
 
@@ -64,8 +71,20 @@ def digest_demo(demo) -> dict:
     out["waypoints"] = _sha(np.concatenate([np.asarray(w).ravel() for w in demo.waypoints]))
     out["leg_jammers"] = repr(demo.leg_jammers)
     for name in ("feasible", "length_m", "total_interference_w", "objective", "hypothesis"):
-        out[name] = repr(getattr(demo, name))
+        value = getattr(demo, name)
+        out[name] = f"{value:.12g}" if isinstance(value, float) else repr(value)
     return out
+
+
+def _rounded(obj):
+    """JSON data with every float to 12 significant digits (see the module docstring)."""
+    if isinstance(obj, float):
+        return float(f"{obj:.12g}")
+    if isinstance(obj, dict):
+        return {k: _rounded(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_rounded(v) for v in obj]
+    return obj
 
 
 def digest_record(record) -> dict:
@@ -76,7 +95,8 @@ def digest_record(record) -> dict:
     out = {"n_points": len(data["trajectory"])}
     out["trajectory"] = _sha(np.array(data.pop("trajectory"), dtype=np.float64))
     out["sinr_db"] = _sha(np.array(data.pop("sinr_db"), dtype=np.float64))
-    out["rest"] = hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()
+    out["rest"] = hashlib.sha256(
+        json.dumps(_rounded(data), sort_keys=True).encode()).hexdigest()
     out["keys"] = sorted(data)
     return out
 
