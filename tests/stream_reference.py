@@ -7,6 +7,10 @@ was written by running this file (``python tests/stream_reference.py``) with
 that code installed, on one torch thread as the tests run; the streaming
 tests regenerate the same dataset in several shard sizes and compare. Rerun
 it only if a change of the fitted state is intended, and say so in the commit.
+Floating arrays hash as float32: the last float64 bit of a covariance (a
+vectorised reduction) differs between CPUs, its float32 rounding almost never
+(a chance of about 1e-9 per element). The file was made again that way, on
+code whose float64 digests equalled the recorded ones on the recording CPU.
 """
 
 from __future__ import annotations
@@ -37,7 +41,10 @@ def state_digest(dictionary) -> dict[str, str]:
     arrays, config = dictionary.state_dict()
     out = {}
     for key in sorted(arrays):
-        a = torch.as_tensor(arrays[key]).contiguous()
+        a = torch.as_tensor(arrays[key])
+        if a.is_floating_point():
+            a = a.to(torch.float32)
+        a = a.contiguous()
         h = hashlib.sha256(f"{a.dtype}{tuple(a.shape)}".encode())
         h.update(a.numpy().tobytes())
         out[key] = h.hexdigest()
