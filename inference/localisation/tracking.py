@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from gdbn.datasets import physics
 from gdbn.inference.localisation._common import DTYPE, LocalisationError
 from gdbn.inference.localisation.dynamics import (
     check_speed_prior,
@@ -33,8 +34,18 @@ from gdbn.inference.localisation.dynamics import (
     log_prior_velocity,
     sample_velocity,
 )
+from gdbn.inference.localisation.motion_constraint import (
+    MAX_REFINE_CONTACTS,
+    moving_contacts,
+    refine_to_contacts,
+    sample_moving_centres,
+)
 from gdbn.inference.localisation.particles import _Tracker, systematic_resample
-from gdbn.inference.localisation.regenerate import collapse_deficit, collapse_threshold
+from gdbn.inference.localisation.regenerate import (
+    MAX_CONTACTS,
+    collapse_deficit,
+    collapse_threshold,
+)
 
 __all__: list[str] = []
 
@@ -218,7 +229,7 @@ class _Dynamics:
         return False
 
     def _maybe_regenerate_velocity(self, k: int, extra: int | None = None) -> bool:
-        """Redraw a moving tracker's velocities when its particles lost the data; whether they were.
+        """Redraw a moving tracker's positions and velocities jointly when they lost the data.
 
         The velocity is unidentified until the UAV meets the jammer again;
         then the few particles' velocities are typically all too far off (a
@@ -226,14 +237,18 @@ class _Dynamics:
         the constraint regeneration (same trigger: the best particle's
         full-history deficit beyond :func:`collapse_threshold`, new jammed
         evidence since the last try), this draws ``regenerate_samples``
-        hypotheses: a particle (resampled by weight) kept where it was at the
-        middle of the older jammed contacts, with a velocity from the prior, weighed by
-        the full-history likelihood and resampled down to ``n_particles``,
-        then moved with Metropolis sweeps (which restore the posterior the
-        first-contact pivot over-weights). Accepted when the best draw beats
-        the best old particle by ``regenerate_min_gain_nats``. ``extra``, a
-        stored observation not yet routed to the tracker (an unexplained
-        jammed one), forces a try and joins the draws' weighing only.
+        hypotheses from the boundary contacts of the history
+        (:func:`~gdbn.inference.localisation.motion_constraint.sample_moving_centres`:
+        a velocity from the prior, the position where one contact's annulus,
+        or two contacts' annuli in the jammer's moving frame, put it), weighs
+        them by the full-history likelihood over the proposal density and
+        resamples them down to ``n_particles``, then moves them with
+        Metropolis sweeps. Without a contact the draws keep resampled
+        particles' positions at the middle of the older jammed contacts and
+        take velocities from the prior. Accepted when the best draw beats the
+        best old particle by ``regenerate_min_gain_nats``. ``extra``, a stored
+        observation not yet routed to the tracker (an unexplained jammed
+        one), forces a try and joins the draws' weighing only.
         """
         tr = self._trackers[k]
         if tr.velocity is None or not self.regenerate:
@@ -247,47 +262,105 @@ class _Dynamics:
             return False
         tr.regen_n_jammed = n_jammed
         self.n_regeneration_attempts_ += 1
-        g = self._regen_gen
-        n_draws = self.regenerate_samples
-        parent = systematic_resample(tr.log_weights, g, n_out=n_draws)
         hist = self._move_history(k)
-        # Pivot: the middle of the older jammed contacts, where the particles'
-        # positions are pinned (at the spawn step itself the unknown velocity
-        # already blurs them by the first contact's duration).
-        st = self._store
-        jam_steps = st.step[hist][st.jammed[hist]]
-        old = jam_steps[jam_steps < tr.ref_step - 4 * self.block_size]
-        pivot_step = float(np.median(old)) if old.size else float(tr.spawn_step)
-        lag_s = (pivot_step - tr.ref_step) * self._dt_s
-        pivot = tr.jammer_xy[parent] + tr.velocity[parent] * lag_s
-        vel = sample_velocity(n_draws, self.speed_prior_mps, g)
-        xy = pivot - vel * lag_s
-        r, p = tr.radius_m[parent], tr.power_w[parent]
-        seen = hist if extra is None else np.union1d(hist, [extra])
+        # the extra observation with the step before it (a boundary contact) and
+        # the observations routed but not yet processed
+        seen = hist if extra is None else np.union1d(hist, [*tr.pending, extra - 1, extra])
         data = self._gather(k, seen)
+        xy, vel, r, p, log_q = self._velocity_draws(k, seen, data)
         # chunks bound the (draws x steps x 2) position buffer
         ll = torch.cat([
             self._loglik(tr, xy[i:i + 1024], r[i:i + 1024], p[i:i + 1024], vel[i:i + 1024],
                          *data, seen)
-            for i in range(0, n_draws, 1024)
+            for i in range(0, len(xy), 1024)
         ])
-        ll = ll + self.model.log_prior_position(xy)
-        old = self._loglik(tr, tr.jammer_xy, tr.radius_m, tr.power_w, tr.velocity, *data, seen)
-        gain = float(ll.max()) - float(old.max())
-        if not gain > self.regenerate_min_gain_nats:
+        log_w = ll + self.model.log_prior_position(xy) - log_q
+        if not bool(torch.isfinite(log_w).any()):
             return False
-        keep = systematic_resample(ll, g, n_out=self.n_particles)
+        old_ll = self._loglik(tr, tr.jammer_xy, tr.radius_m, tr.power_w, tr.velocity,
+                              *data, seen)
+        saved = self._particle_state(tr)
+        keep = systematic_resample(log_w, self._regen_gen, n_out=self.n_particles)
         tr.jammer_xy, tr.velocity = xy[keep], vel[keep]
         tr.radius_m, tr.power_w = r[keep], p[keep]
-        data = self._gather(k, hist)
         tr.loglik = self._loglik(tr, tr.jammer_xy, tr.radius_m, tr.power_w, tr.velocity,
-                                 *data, hist)
+                                 *self._gather(k, hist), hist)
         tr.log_weights = torch.full_like(tr.log_weights, -math.log(self.n_particles))
         tr.hist_idx = hist
-        self._move(k)
+        # the feasible set of a gated moving jammer is a patch ~0.5 m by a few
+        # cm/s: the draws land next to it and the sweeps walk them in, so the
+        # new set is judged after its sweeps (and the old one restored if worse)
+        self._move(k, 2 * self.n_mcmc_steps)
+        new_ll = self._loglik(tr, tr.jammer_xy, tr.radius_m, tr.power_w, tr.velocity,
+                              *data, seen)
+        gain = float(new_ll.max()) - float(old_ll.max())
+        if not gain > self.regenerate_min_gain_nats:
+            self._restore_particles(tr, saved)
+            return False
         self.n_regenerations_ += 1
         self.regenerations_.append(
             {"tracker": k, "step": int(self._store.step[self._store.n - 1]),
              "deficit_nats": deficit, "gain_nats": gain, "kind": "velocity"}
         )
         return True
+
+    @staticmethod
+    def _particle_state(tr: _Tracker) -> dict:
+        """Return the particle fields a regeneration replaces (to restore a rejected one)."""
+        return {name: getattr(tr, name) for name in (
+            "jammer_xy", "velocity", "radius_m", "power_w", "loglik", "log_weights",
+            "hist_idx", "rw_scale", "acceptance")}
+
+    @staticmethod
+    def _restore_particles(tr: _Tracker, saved: dict) -> None:
+        for name, value in saved.items():
+            setattr(tr, name, value)
+
+    def _velocity_draws(self, k: int, seen: np.ndarray, data) -> tuple[Tensor, ...]:
+        """Regeneration draws ``(xy, velocity, radius, power, log q)`` of moving tracker ``k``.
+
+        From the boundary contacts of ``seen`` (the observations this
+        tracker's jammer jams, not the other trackers' at their theta*) when
+        there is one; otherwise resampled particles kept at the middle of the
+        older jammed contacts with prior velocities (``log q`` 0: weighed by
+        prior and likelihood alone).
+        """
+        tr, st, g, n = self._trackers[k], self._store, self._regen_gen, self.regenerate_samples
+        _, sinr, signal, base = data
+        clear_db = physics.linear_to_db(signal / base).numpy()
+        own = st.jammed[seen] & (sinr.numpy() < clear_db - self.jam_threshold_db)
+        all_xy, all_step, all_gap = moving_contacts(
+            seen, st.step[seen], st.xy[seen], st.jammed[seen], own,
+            2.0 * float(self.scenario.uav.step_m), MAX_REFINE_CONTACTS,
+        )
+        if len(all_xy):
+            pick = np.unique(np.linspace(0, len(all_xy) - 1, MAX_CONTACTS).round().astype(int))
+            cxy, cstep, gap = all_xy[pick], all_step[pick], all_gap[pick]
+            r, p = self.model.radius_prior.sample(n, g), self.model.power_prior.sample(n, g)
+            lag = torch.from_numpy((cstep - tr.ref_step) * self._dt_s)
+            xy, vel, log_q = sample_moving_centres(
+                torch.from_numpy(cxy), lag, torch.from_numpy(gap), r, self.speed_prior_mps, g
+            )
+            ok = torch.isfinite(log_q)
+            xy, vel, r, p, log_q = xy[ok], vel[ok], r[ok], p[ok], log_q[ok]
+            if len(all_xy) >= 3:
+                # three contacts pin the velocity too: search the draws into every
+                # contact's annulus and weigh them by prior and likelihood
+                # (see refine_to_contacts)
+                all_lag = torch.from_numpy((all_step - tr.ref_step) * self._dt_s)
+                xy, vel = refine_to_contacts(xy, vel, torch.from_numpy(all_xy), all_lag,
+                                             torch.from_numpy(all_gap), r)
+                log_q = -log_prior_velocity(vel, self.speed_prior_mps)
+            return xy, vel, r, p, log_q
+        parent = systematic_resample(tr.log_weights, g, n_out=n)
+        # Pivot: the middle of the older jammed contacts, where the particles'
+        # positions are pinned (at the spawn step itself the unknown velocity
+        # already blurs them by the first contact's duration).
+        jam_steps = st.step[seen][st.jammed[seen]]
+        old = jam_steps[jam_steps < tr.ref_step - 4 * self.block_size]
+        pivot_step = float(np.median(old)) if old.size else float(tr.spawn_step)
+        lag_s = (pivot_step - tr.ref_step) * self._dt_s
+        pivot = tr.jammer_xy[parent] + tr.velocity[parent] * lag_s
+        vel = sample_velocity(n, self.speed_prior_mps, g)
+        return (pivot - vel * lag_s, vel, tr.radius_m[parent], tr.power_w[parent],
+                torch.zeros(n, dtype=DTYPE))
