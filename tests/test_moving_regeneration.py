@@ -149,3 +149,34 @@ def test_a_jammer_crossed_three_times_is_one_tracker_at_its_position_now():
     assert math.hypot(*(np.asarray(est["position"]) - end)) < 5.0
     assert math.hypot(*(np.asarray(est["velocity_mps"]) - VELOCITY)) < 0.1
     assert loc.n_regenerations_ >= 1
+
+
+def _tracker(xy, velocity, ref_step, n=4):
+    from gdbn.inference.localisation.particles import _Tracker
+
+    tr = _Tracker(
+        jammer_xy=torch.tensor([xy] * n, dtype=DT), radius_m=torch.full((n,), R, dtype=DT),
+        power_w=torch.full((n,), 0.5, dtype=DT), log_weights=torch.full((n,), -math.log(n)),
+        loglik=torch.zeros(n, dtype=DT), hist_idx=np.zeros(0, np.int64), spawn_step=ref_step,
+        spawn_index=0, velocity=torch.tensor([velocity] * n, dtype=DT), ref_step=ref_step,
+    )
+    tr.theta_star = (xy[0], xy[1], R, 0.5)
+    tr.theta_star_velocity = tuple(velocity)
+    return tr
+
+
+def test_moving_trackers_merge_on_their_positions_at_the_latest_step():
+    sc = parse_scenario({"schema": 1, "targets": [{"position": [100.0, 100.0]}]})
+    loc = JammerLocaliser(sc, 4, speed_prior_mps=(0.5, 3.0), seed=0)
+    for t in range(301):
+        loc._store.append(0.0, 0.0, 0.0, 1.0, t, False)
+    # one jammer at 2 m/s east, its theta* held at steps 100 and 300 (20 s
+    # apart: 40 m), so at the latest step (300) both say (540, 500)
+    loc._trackers = [_tracker((500.0, 500.0), (2.0, 0.0), 100),
+                     _tracker((540.0, 500.0), (2.0, 0.0), 300)]
+    events = loc._merge()
+    assert events == [{"event": "merge", "tracker": 1, "into": 0}]
+    # the same two theta* at rest, 40 m apart, stay two jammers
+    loc._trackers = [_tracker((500.0, 500.0), (0.0, 0.0), 100),
+                     _tracker((540.0, 500.0), (0.0, 0.0), 300)]
+    assert loc._merge() == []

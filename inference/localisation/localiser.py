@@ -168,7 +168,10 @@ class JammerLocaliser(_TrackerUpdates, _Regeneration, _Dynamics):
         over ``[0, spawn step]``, do not count against it. False by default.
     motion_noise_m : float
         Standard deviation of the position process noise per sqrt(step) of
-        the propagate step (moving jammers only).
+        the propagate step (moving jammers only). 0 by default: the worlds'
+        jammers keep their velocity, and a noise moves the particles off the
+        centimetre-wide set that the full history's contacts allow while
+        their cached log-likelihoods still count them on it.
     seed : int
         Seed of every random choice (the guide runs on a forked global RNG).
 
@@ -250,7 +253,7 @@ class JammerLocaliser(_TrackerUpdates, _Regeneration, _Dynamics):
         regenerate_min_gain_nats: float = 10.0,
         speed_prior_mps: Sequence[float] = (0.0, 0.0),
         switching: bool = False,
-        motion_noise_m: float = 0.02,
+        motion_noise_m: float = 0.0,
         seed: int = 0,
     ):
         _check_localiser_args(

@@ -486,12 +486,16 @@ class _TrackerUpdates:
         """Stop the younger of two trackers whose theta* are one jammer (indices stay valid)."""
         events = []
         active = self._active()
+        # moving trackers' theta* refer to their own last steps: compare them now
+        now = int(self._store.step[self._store.n - 1]) if self._store.n else 0
         for pos, k in enumerate(active):
-            a = np.asarray(self._trackers[k].theta_star[:2])
+            tk = self._trackers[k]
+            a = np.asarray(self._at_step(tk, tk.theta_star[:2], now))
             for j in active[:pos]:
-                if self._trackers[j].merged_into is not None:
+                tj = self._trackers[j]
+                if tj.merged_into is not None:
                     continue
-                b = np.asarray(self._trackers[j].theta_star[:2])
+                b = np.asarray(self._at_step(tj, tj.theta_star[:2], now))
                 if np.hypot(*(a - b)) < self.merge_distance_m:
                     self._trackers[k].merged_into = j
                     self._trackers[k].pending = []

@@ -123,9 +123,12 @@ class _Dynamics:
         if step <= tr.ref_step:
             return
         n_steps = step - tr.ref_step
-        noise = torch.randn(tr.jammer_xy.shape, generator=self._gen, dtype=DTYPE)
-        shift = tr.velocity * (n_steps * self._dt_s)
-        tr.jammer_xy = tr.jammer_xy + shift + self.motion_noise_m * math.sqrt(n_steps) * noise
+        tr.jammer_xy = tr.jammer_xy + tr.velocity * (n_steps * self._dt_s)
+        if self.motion_noise_m > 0:
+            # the particles' cached log-likelihoods of the past are not redone:
+            # the noise is for jammers that do not keep their velocity
+            noise = torch.randn(tr.jammer_xy.shape, generator=self._gen, dtype=DTYPE)
+            tr.jammer_xy = tr.jammer_xy + self.motion_noise_m * math.sqrt(n_steps) * noise
         tr.ref_step = int(step)
 
     def _at_step(self, tr: _Tracker, xy, step: int):
