@@ -25,6 +25,11 @@ spurious estimate comes from (a second tracker of a jammer re-met). The
 replay is open loop (the path is the recorded one), so it is a diagnosis,
 not the score.
 
+Figures (20 seeds, model below, 1000 particles; docs/design.md, "Moving and
+switching jammers"): before the joint position-velocity regeneration 11 of
+21 encountered jammers missed, 0.6 spurious per flight, RMSE 47 m,
+reduction 0.85, time ratio 1.01; after it 6 of 21, 0.3, 24 m, 0.88, 1.03.
+
 Needs a model of the moving world::
 
     gdbn generate --world worlds/moving.toml --missions 300 --regions 10 \
