@@ -22,6 +22,7 @@ from pyro.distributions import TorchDistribution
 from torch.distributions import constraints
 
 from gdbn.inference.localisation._common import DTYPE
+from gdbn.inference.localisation.trace_proposal import _TraceProposal
 
 if TYPE_CHECKING:
     from gdbn.inference.localisation.model import JammerModel
@@ -132,8 +133,11 @@ class _DetectionGuide:
     """Guide for the detection-time importance sampler (same signature as the model).
 
     Radius and power come from their priors (their weights cancel); the centre
-    comes from :class:`_EntryProposal` (gated model) or the position prior
-    (physical model, where the detection point says little about the position).
+    comes from :class:`_EntryProposal` (gated model) or, under the physical
+    model, where the detection point says little about the position, from
+    the whole trace's grid likelihood given the hypothesis's power
+    (:class:`~gdbn.inference.localisation.trace_proposal._TraceProposal`;
+    the position prior when the guide runs without observations).
     """
 
     def __init__(self, model: JammerModel, entry_xy, heading_rad, step_m, defensive_prob):
@@ -146,7 +150,7 @@ class _DetectionGuide:
     def __call__(self, path_xy, sinr_db=None, signal_w=None, base_w=None):
         m = self.model
         radius_m = pyro.sample("radius_m", m.radius_prior.distribution())
-        pyro.sample("power_w", m.power_prior.distribution())
+        power_w = pyro.sample("power_w", m.power_prior.distribution())
         if m.gated:
             proposal = _EntryProposal(
                 self.entry_xy,
@@ -156,5 +160,14 @@ class _DetectionGuide:
                 self.defensive_prob,
             )
         else:
-            proposal = m.position_prior
+            proposal = _physical_proposal(m, path_xy, sinr_db, signal_w, base_w, power_w,
+                                          self.defensive_prob)
         pyro.sample("jammer_xy", proposal)
+
+
+def _physical_proposal(model, path_xy, sinr_db, signal_w, base_w, power_w, defensive_prob):
+    """Return the trace proposal of the physical model (the position prior without a trace)."""
+    if sinr_db is None or signal_w is None or base_w is None:
+        return model.position_prior
+    return _TraceProposal.from_trace(model, torch.as_tensor(path_xy, dtype=DTYPE), sinr_db,
+                                     signal_w, base_w, power_w, defensive_prob)

@@ -46,6 +46,7 @@ from gdbn.inference.localisation.particles import (
     _Tracker,
     _weighted_moments,
 )
+from gdbn.inference.localisation.physical import _PhysicalTraces
 from gdbn.inference.localisation.priors import priors_from_world
 from gdbn.inference.localisation.regenerate import _Regeneration
 from gdbn.inference.localisation.smc import _TrackerUpdates
@@ -54,7 +55,7 @@ from gdbn.inference.localisation.tracking import _Dynamics
 __all__ = ["JammerLocaliser"]
 
 
-class JammerLocaliser(_TrackerUpdates, _Regeneration, _Dynamics):
+class JammerLocaliser(_TrackerUpdates, _Regeneration, _Dynamics, _PhysicalTraces):
     """Online localisation of every jammer the UAV meets, one particle system per jammer.
 
     Feed it one observation per trajectory step with :meth:`observe`. An
@@ -259,6 +260,7 @@ class JammerLocaliser(_TrackerUpdates, _Regeneration, _Dynamics):
         )
         self._init_regeneration(regenerate, regenerate_samples, regenerate_min_gain_nats, seed)
         self._init_dynamics(speed_prior_mps, switching, motion_noise_m)
+        self._init_physical()
         self.model = JammerModel(
             scenario,
             radius_prior_m=radius_prior_m,
@@ -413,7 +415,12 @@ class JammerLocaliser(_TrackerUpdates, _Regeneration, _Dynamics):
             dy = y - cy
             if dx * dx + dy * dy <= reach * reach:
                 near.append(k)
-        if jammed and not self._explained(near, idx, x, y, z, signal, int(step)):
+        if not self.model.gated:
+            # physical jamming: every step is "jammed"; the trace decides (physical.py)
+            unexplained = self._physical_unexplained()
+        else:
+            unexplained = jammed and not self._explained(near, idx, x, y, z, signal, int(step))
+        if unexplained:
             if len(self._trackers) < self.max_trackers:
                 events.append(self._spawn(idx, int(step), heading))
             else:
@@ -424,8 +431,14 @@ class JammerLocaliser(_TrackerUpdates, _Regeneration, _Dynamics):
             if len(tr.pending) >= self.block_size or jammed != tr.last_jammed:
                 events.extend(self._process(k))
             tr.last_jammed = jammed
+            if not self.model.gated and self._maybe_reseed(k):
+                events.append({"event": "update", "tracker": k, "step": int(step),
+                               "n_obs": 0, "ess": _ess(tr.log_weights), "resampled": True,
+                               "regenerated": True})
         if any(e["event"] in ("spawn", "update") for e in events):
             events.extend(self._merge())
+        if not self.model.gated:
+            events.extend(self._maybe_prune())
         return events
 
     def flush(self) -> list[dict]:
