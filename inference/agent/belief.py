@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from gdbn.datasets.physics import linear_to_db
+from gdbn.datasets.physics import linear_to_db, sinr_floor_violated
 from gdbn.inference.agent.state import Belief, FlightLog, Mission, Observation
 
 __all__ = ["detect", "jammer_estimates", "localise", "nominal_db", "posterior_dump"]
@@ -44,7 +44,12 @@ def detect(belief: Belief, log: FlightLog, obs: Observation, mission: Mission) -
     log.sinr_db.append(z)
     # the UAV knows the nominal SINR of every position (mission information)
     nominal = float(nominal_db(mission, pos))
-    belief.jammed_now = z < nominal - belief.localiser.jam_threshold_db
+    if belief.localiser.model.gated:
+        belief.jammed_now = z < nominal - belief.localiser.jam_threshold_db
+    else:
+        # physical jamming: every step lies far below nominal; what the UAV must
+        # leave is the region where constraint (5d) fails (docs/design.md)
+        belief.jammed_now = bool(sinr_floor_violated(z, mission.known.channel.sinr_min_db))
     belief.jammed_run = belief.jammed_run + 1 if belief.jammed_now else 0
     if belief.jammed_run == 1:
         belief.contacts.append(pos.copy())

@@ -47,7 +47,10 @@ def plan_leg(
         leg.queue = [goal.copy()]
         return
     candidates, cont_index = _candidates(belief, leg, mission, settings, goal, near)
-    if settings.epistemic_weight > 0:
+    # the disk model's information gain; under physical jamming the whole trace
+    # informs whichever path is flown (docs/design.md, "Physical jamming")
+    epistemic = settings.epistemic_weight > 0 and belief.localiser.model.gated
+    if epistemic:
         candidates = candidates + information.probes(pos, goal, near, belief.contacts,
                                                      mission, settings)
     cost, exposure, padded = score(candidates, near, belief, mission, settings)
@@ -66,7 +69,7 @@ def plan_leg(
             cost = np.concatenate([cost, arc_cost])
             exposure = np.concatenate([exposure, arc_exp])
             leaves = np.concatenate([leaves, _leaves_area(arcs, mission.known.area_m)])
-    if settings.epistemic_weight > 0:
+    if epistemic:
         # expected free energy: risk minus the worth of the information
         cost = cost - settings.epistemic_weight * information.information(
             candidates, near, belief.localiser, mission.step_m, padded)

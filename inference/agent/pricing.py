@@ -6,6 +6,8 @@ is detected at once and left around the known jammer), the open-loop expected
 exposure (:func:`~gdbn.models.motion.path_risk`), and :func:`score`, which
 applies them to the posterior of every threat, with disks grown to agree
 with jammed samples the posterior leaves unexplained (``inside_mass_min``).
+Under physical jamming :func:`score` hands over to
+:func:`~gdbn.inference.agent.physical.score_physical` (no disks there).
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import numpy as np
 import torch
 
 from gdbn.inference.agent.geometry import _pad, _polyline_length
+from gdbn.inference.agent.physical import score_physical
 from gdbn.inference.agent.state import Belief, Mission, Settings
 from gdbn.models.motion import merge_particle_cells, path_risk
 
@@ -56,6 +59,10 @@ def score(
         uniq = [candidates[i] for i in np.unique(inv, return_index=True)[1]]
         cost, exposure, padded = score(uniq, threats, belief, mission, settings)
         return cost[inv], exposure[inv], padded[torch.from_numpy(inv)]
+    if not belief.localiser.model.gated:
+        # physical jamming: objective (5) and the Gamma_min region, no disks
+        cost, below_m = score_physical(candidates, belief, mission, settings)
+        return cost, below_m, _pad(candidates)
     lengths = np.array([_polyline_length(c) for c in candidates])
     cost = lengths.copy()
     exposure = np.zeros(len(candidates))
