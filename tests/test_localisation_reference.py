@@ -7,7 +7,9 @@ change). Issue 14's arc and constraint moves (``arc_move_prob``,
 ``constraint_move_prob``, on by default) change the draws on purpose; with
 both 0 every other draw is as before.
 ``tests/data/localiser_reference.json`` was recorded from main's code (commit
-80c0e32) by running this file as a script::
+80c0e32) by running this file as a script (its ``physical`` case again after
+issue 13's physical localiser, which starts trackers from the whole trace on
+purpose)::
 
     .venv/bin/python tests/test_localisation_reference.py --record
 

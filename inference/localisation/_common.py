@@ -49,3 +49,10 @@ def _check_localiser_args(
         raise LocalisationError(
             f"compute_dtype: expected torch.float32 or torch.float64, got {compute_dtype!r}"
         )
+
+
+def _check_probability(name: str, value: float) -> float:
+    """Return ``value`` as a float if it is a probability in [0, 1], else refuse it by name."""
+    if not 0.0 <= float(value) <= 1.0:
+        raise LocalisationError(f"{name}: expected a probability in [0, 1]; got {value!r}")
+    return float(value)

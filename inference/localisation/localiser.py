@@ -33,8 +33,8 @@ from gdbn.datasets.scenario import Scenario
 from gdbn.inference.localisation._common import (
     DTYPE,
     LOG_2PI,
-    LocalisationError,
     _check_localiser_args,
+    _check_probability,
 )
 from gdbn.inference.localisation.dynamics import type_summary
 from gdbn.inference.localisation.likelihood import predicted_sinr_db
@@ -45,9 +45,10 @@ from gdbn.inference.localisation.particles import (
     _ObservationStore,
     _Tracker,
     _weighted_moments,
+    split_modes,
 )
 from gdbn.inference.localisation.physical import _PhysicalTraces
-from gdbn.inference.localisation.priors import priors_from_world
+from gdbn.inference.localisation.priors import priors_from_world, world_prior_kwargs
 from gdbn.inference.localisation.regenerate import _Regeneration
 from gdbn.inference.localisation.smc import _TrackerUpdates
 from gdbn.inference.localisation.tracking import _Dynamics
@@ -301,14 +302,9 @@ class JammerLocaliser(_TrackerUpdates, _Regeneration, _Dynamics, _PhysicalTraces
         self.n_mcmc_steps = n_mcmc_steps
         self.discrete_move_prob = float(discrete_move_prob)
         self.mirror_move_prob = float(mirror_move_prob)
-        if not 0.0 <= float(arc_move_prob) <= 1.0:
-            raise LocalisationError(
-                f"arc_move_prob: expected a probability in [0, 1]; got {arc_move_prob!r}")
-        self.arc_move_prob = float(arc_move_prob)
-        if not 0.0 <= float(constraint_move_prob) <= 1.0:
-            raise LocalisationError("constraint_move_prob: expected a probability in [0, 1]; "
-                                    f"got {constraint_move_prob!r}")
-        self.constraint_move_prob = float(constraint_move_prob)
+        self.arc_move_prob = _check_probability("arc_move_prob", arc_move_prob)
+        self.constraint_move_prob = _check_probability("constraint_move_prob",
+                                                       constraint_move_prob)
         self.spawn_min_weight = float(spawn_min_weight)
         self.explain_tolerance_m = float(explain_tolerance_m)
         self.defensive_prob = float(defensive_prob)
@@ -318,6 +314,10 @@ class JammerLocaliser(_TrackerUpdates, _Regeneration, _Dynamics, _PhysicalTraces
         self.theta_star_delta_nats = float(theta_star_delta_nats)
         self.compute_dtype = compute_dtype
         self.seed = int(seed)
+        self._init_state()
+
+    def _init_state(self) -> None:
+        """Start the localiser's stream, observation store, trackers and counters."""
         self._gen = torch.Generator().manual_seed(self.seed)
         self._point = PointChannel(self.scenario)
         self._noise_w = self.model.noise_w
@@ -370,19 +370,7 @@ class JammerLocaliser(_TrackerUpdates, _Regeneration, _Dynamics, _PhysicalTraces
         ----------
         docs/design.md, "Worlds".
         """
-        jammers = getattr(world, "jammers", world)
-        for name in ("radius_m", "power_w", "speed_mps", "switching"):
-            if not hasattr(jammers, name):
-                raise LocalisationError(
-                    f"world: expected a World or a JammerPrior (with {name}), "
-                    f"got {type(world).__name__}"
-                )
-        kw = {
-            "radius_prior_m": list(jammers.radius_m),
-            "power_prior_w": list(jammers.power_w),
-            "speed_prior_mps": tuple(jammers.speed_mps),
-            "switching": bool(jammers.switching),
-        }
+        kw = world_prior_kwargs(world)
         kw.update(kwargs)
         return cls(scenario, n_particles, **kw)
 
@@ -579,40 +567,12 @@ class JammerLocaliser(_TrackerUpdates, _Regeneration, _Dynamics, _PhysicalTraces
     def posterior_modes(self, k: int, min_separation_m: float = 5.0) -> list[dict]:
         """Split tracker ``k``'s position posterior along its principal axis at the widest gap.
 
-        Returns one mode, or two when the weighted particles leave a gap
-        wider than ``min_separation_m`` along the principal axis (the mirror
-        ambiguity of a straight pass).
-
-        Returns
-        -------
-        list of dict
-            ``position`` (weighted mean of the mode) and ``weight``.
+        One mode, or two when the weighted particles leave a gap wider than
+        ``min_separation_m`` (the mirror ambiguity of a straight pass); see
+        :func:`~gdbn.inference.localisation.particles.split_modes`.
         """
         tr = self._tracker(k)
-        w = torch.softmax(tr.log_weights, 0)
-        keep = w > 1e-6 / w.numel()
-        xy, w = tr.jammer_xy[keep], w[keep]
-        w = w / w.sum()
-        mean = (w[:, None] * xy).sum(0)
-        d = xy - mean
-        cov = (w[:, None, None] * d[:, :, None] * d[:, None, :]).sum(0)
-        axis = torch.linalg.eigh(cov).eigenvectors[:, -1]
-        proj = d @ axis
-        order = torch.argsort(proj)
-        gaps = proj[order][1:] - proj[order][:-1]
-        if gaps.numel() == 0 or float(gaps.max()) < min_separation_m:
-            return [{"position": mean.tolist(), "weight": 1.0}]
-        cut = int(torch.argmax(gaps))
-        modes = []
-        for part in (order[: cut + 1], order[cut + 1 :]):
-            wm = w[part]
-            modes.append(
-                {
-                    "position": ((wm[:, None] * xy[part]).sum(0) / wm.sum()).tolist(),
-                    "weight": float(wm.sum()),
-                }
-            )
-        return modes
+        return split_modes(tr.jammer_xy, tr.log_weights, min_separation_m)
 
     def predicted_sinr_db(
         self, path_xy, jammer_xy=None, radius_m=None, power_w=None

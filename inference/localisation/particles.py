@@ -22,7 +22,7 @@ from torch import Tensor
 
 from gdbn.inference.localisation._common import DTYPE
 
-__all__ = ["systematic_resample"]
+__all__ = ["split_modes", "systematic_resample"]
 
 
 def systematic_resample(
@@ -62,6 +62,35 @@ def systematic_resample(
     positions = (u0 + torch.arange(m, dtype=DTYPE)) / m
     idx = torch.searchsorted(cdf, positions, right=True).clamp_(max=n - 1)
     return order[idx]
+
+
+def split_modes(xy: Tensor, log_weights: Tensor, min_separation_m: float) -> list[dict]:
+    """Split a weighted position cloud along its principal axis at the widest gap.
+
+    One mode, or two when the particles leave a gap wider than
+    ``min_separation_m`` along the principal axis (the mirror ambiguity of a
+    straight pass); each ``position`` (weighted mean) and ``weight``.
+    """
+    w = torch.softmax(log_weights, 0)
+    keep = w > 1e-6 / w.numel()
+    xy, w = xy[keep], w[keep]
+    w = w / w.sum()
+    mean = (w[:, None] * xy).sum(0)
+    d = xy - mean
+    cov = (w[:, None, None] * d[:, :, None] * d[:, None, :]).sum(0)
+    axis = torch.linalg.eigh(cov).eigenvectors[:, -1]
+    proj = d @ axis
+    order = torch.argsort(proj)
+    gaps = proj[order][1:] - proj[order][:-1]
+    if gaps.numel() == 0 or float(gaps.max()) < min_separation_m:
+        return [{"position": mean.tolist(), "weight": 1.0}]
+    cut = int(torch.argmax(gaps))
+    modes = []
+    for part in (order[: cut + 1], order[cut + 1 :]):
+        wm = w[part]
+        modes.append({"position": ((wm[:, None] * xy[part]).sum(0) / wm.sum()).tolist(),
+                      "weight": float(wm.sum())})
+    return modes
 
 
 def _ess(log_weights: Tensor) -> float:

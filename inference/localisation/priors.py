@@ -24,7 +24,7 @@ from torch.distributions import constraints
 
 from gdbn.inference.localisation._common import DTYPE, LocalisationError
 
-__all__ = ["DiscreteValues", "priors_from_world"]
+__all__ = ["DiscreteValues", "priors_from_world", "world_prior_kwargs"]
 
 # Used when a world model learned no jammer type (no jammed demonstration):
 # the paper's setup, {50 m} x {0.2, 0.5, 1.0} W.
@@ -263,3 +263,24 @@ def priors_from_world(world: Any) -> tuple[tuple[float, ...], tuple[float, ...]]
     radii = tuple(sorted({float(r) for r, _ in typed})) or DEFAULT_RADII_M
     powers = tuple(sorted({float(p) for _, p in typed})) or DEFAULT_POWERS_W
     return radii, powers
+
+
+def world_prior_kwargs(world: Any) -> dict:
+    """Return a world file's jammer prior as :class:`JammerLocaliser` arguments.
+
+    ``radius_prior_m``, ``power_prior_w``, ``speed_prior_mps`` and
+    ``switching`` from a World or its ``jammers`` (JammerPrior).
+    """
+    jammers = getattr(world, "jammers", world)
+    for name in ("radius_m", "power_w", "speed_mps", "switching"):
+        if not hasattr(jammers, name):
+            raise LocalisationError(
+                f"world: expected a World or a JammerPrior (with {name}), "
+                f"got {type(world).__name__}"
+            )
+    return {
+        "radius_prior_m": list(jammers.radius_m),
+        "power_prior_w": list(jammers.power_w),
+        "speed_prior_mps": tuple(jammers.speed_mps),
+        "switching": bool(jammers.switching),
+    }

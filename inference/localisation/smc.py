@@ -435,9 +435,7 @@ class _TrackerUpdates:
             if pivot is not None and bool(rot.any()):
                 arc_scale = _adapted(arc_scale, _rate(accept, rot), 1e-4, 1.0)
         tr.jammer_xy, tr.radius_m, tr.power_w, tr.velocity, tr.loglik = xy, r, p, vel, ll
-        tr.rw_scale = scale
-        tr.arc_scale = arc_scale
-        tr.acceptance = accepted / n_sweeps
+        tr.rw_scale, tr.arc_scale, tr.acceptance = scale, arc_scale, accepted / n_sweeps
 
     def _propose_position(self, xy: Tensor, scale: float, arc_scale: float,
                           pivot: Tensor | None, lines: Tensor | None):
