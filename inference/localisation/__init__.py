@@ -39,7 +39,10 @@ Examples
 >>> from gdbn.inference.localisation import JammerLocaliser, simulate_sinr
 >>> sc = parse_scenario({"schema": 1, "targets": [{"position": [100.0, 100.0]}],
 ...     "jammers": [{"position": [500.3, 520.6], "power_w": 0.5, "radius_m": 50.0}]})
->>> xy = resample_polyline(np.array([[380.0, 500.0], [640.0, 500.0], [640.0, 640.0]]), 1.0)
+>>> # two crossing passes: one straight pass leaves the centre's mirror image
+>>> # across the path as likely as the centre itself
+>>> corners = [[380.0, 500.0], [640.0, 500.0], [640.0, 640.0], [520.0, 640.0], [520.0, 380.0]]
+>>> xy = resample_polyline(np.array(corners), 1.0)
 >>> z = simulate_sinr(sc, xy, np.random.default_rng(0))
 >>> loc = JammerLocaliser(sc, 500, seed=0)
 >>> for t in range(len(xy)):
