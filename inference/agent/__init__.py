@@ -17,6 +17,9 @@ model, the mission information and its own SINR observations:
 - :mod:`~gdbn.inference.agent.legs` - move: the leg's candidate paths and
   their execution (eq. 14);
 - :mod:`~gdbn.inference.agent.pricing` - the risk of a path (eq. 21);
+- :mod:`~gdbn.inference.agent.physical` - that risk under physical jamming
+  (felt interference and metres below Gamma_min under joint posterior
+  samples);
 - :mod:`~gdbn.inference.agent.information` - its expected information
   (expected free energy, docs/design.md "Active sensing");
 - :mod:`~gdbn.inference.agent.geometry` - polyline helpers.

@@ -28,8 +28,12 @@ Files by responsibility: ``priors`` (type and position priors), ``likelihood``
 ``smc`` (tracker updates), ``regenerate`` (collapse test and constraint
 sampler), ``localiser`` (the online API), ``posterior`` (Importance on a
 user's trace), ``sbc`` (simulation and calibration), ``dynamics`` (moving
-and switching jammer likelihoods, velocity prior, type report) and
-``tracking`` (the localiser's opt-in motion and switch-on state).
+and switching jammer likelihoods, velocity prior, type report),
+``tracking`` (the localiser's opt-in motion and switch-on state),
+``motion_constraint`` (joint position-velocity draws from a moving
+jammer's contacts), ``trace_proposal`` (a physical-world tracker's start
+from the whole SINR trace) and ``physical`` (spawning, retargeting,
+reseeding and pruning trackers under physical jamming).
 
 Examples
 --------
