@@ -60,6 +60,13 @@ def _arc_path(
     return np.vstack([np.asarray(head), arc, np.asarray(tail)])
 
 
+def _outside_area(xy: np.ndarray, area_m: tuple[float, float], tol: float) -> np.ndarray:
+    """Return which points ``xy`` (..., 2) lie more than ``tol`` outside the area, shape (...)."""
+    width, height = area_m
+    x, y = xy[..., 0], xy[..., 1]
+    return (x < -tol) | (y < -tol) | (x > width + tol) | (y > height + tol)
+
+
 def _polyline_length(poly: np.ndarray) -> float:
     return float(np.hypot(*np.diff(poly, axis=0).T).sum()) if len(poly) > 1 else 0.0
 

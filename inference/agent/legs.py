@@ -19,7 +19,12 @@ import numpy as np
 import torch
 
 from gdbn.inference.agent import information
-from gdbn.inference.agent.geometry import _arc_path, _polyline_length, _segment_distance
+from gdbn.inference.agent.geometry import (
+    _arc_path,
+    _outside_area,
+    _polyline_length,
+    _segment_distance,
+)
 from gdbn.inference.agent.pricing import score
 from gdbn.inference.agent.state import AgentState, Belief, LegState, Mission, Settings
 
@@ -144,17 +149,7 @@ def _spread_hypotheses(belief: Belief, k: int, quantiles: tuple[float, ...]) -> 
 
 def _leaves_area(candidates: list[np.ndarray], area_m: tuple[float, float]) -> np.ndarray:
     """Return which candidates leave the mission area, bool of shape (n,)."""
-    width, height = area_m
-    tol = 1e-6
-    return np.array(
-        [
-            bool(
-                (c[:, 0] < -tol).any() or (c[:, 1] < -tol).any()
-                or (c[:, 0] > width + tol).any() or (c[:, 1] > height + tol).any()
-            )
-            for c in candidates
-        ]
-    )
+    return np.array([bool(_outside_area(c, area_m, 1e-6).any()) for c in candidates])
 
 
 def _continuation(leg: LegState, pos: np.ndarray, goal: np.ndarray) -> np.ndarray | None:

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from gdbn.inference.agent.geometry import _pad, _polyline_length
+from gdbn.inference.agent.geometry import _outside_area, _pad, _polyline_length
 from gdbn.inference.agent.physical import score_physical
 from gdbn.inference.agent.state import Belief, Mission, Settings
 from gdbn.models.motion import merge_particle_cells, path_risk
@@ -200,11 +200,8 @@ def _arc_leaves_area(
 ) -> np.ndarray:
     """Whether the arcs ``c + r (cos a, sin a)``, a from ``a0`` by ``sweep``, leave the area."""
     theta = a0[:, None] + sweep[:, None] * np.linspace(0.0, 1.0, n)[None]
-    px = c[:, 0, None] + r[:, None] * np.cos(theta)
-    py = c[:, 1, None] + r[:, None] * np.sin(theta)
-    width, height = area_m
-    tol = AREA_TOL_M
-    return ((px < -tol) | (py < -tol) | (px > width + tol) | (py > height + tol)).any(1)
+    pts = c[:, None, :] + r[:, None, None] * np.stack([np.cos(theta), np.sin(theta)], -1)
+    return _outside_area(pts, area_m, AREA_TOL_M).any(1)
 
 
 def _closed_loop_penalty(
