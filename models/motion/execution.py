@@ -171,6 +171,13 @@ class ExecutionMixin:
 class _Pursuit:
     """Pure pursuit along a batch of polylines: where the attractor aims next.
 
+    Works on numpy arrays: :func:`_fly` calls :meth:`aim` at every step of
+    every candidate path the agent prices (the hot path of planning), on
+    batches of a few dozen rows, where a numpy operation costs a fraction of
+    a torch dispatch. The tables are built with torch and handed over once,
+    and the arithmetic is the same elementwise IEEE operations, so the flown
+    paths equal the torch version's bit for bit.
+
     Parameters
     ----------
     W : Tensor of shape (n, P, 2)
@@ -183,51 +190,59 @@ class _Pursuit:
 
     def __init__(self, W: torch.Tensor, seg: torch.Tensor, look: float):
         n, P, _ = W.shape
-        self.W, self.P, self.look = W, P, look
-        self.rows = torch.arange(n)
-        self.seg_len = seg if P > 1 else torch.zeros(n, 1, dtype=_F64)
-        self.cum = torch.cat([torch.zeros(n, 1, dtype=_F64), self.seg_len.cumsum(-1)], -1)
-        self.total = self.cum[:, -1]
+        self.P, self.look = P, look
+        seg_len = seg if P > 1 else torch.zeros(n, 1, dtype=_F64)
+        cum = torch.cat([torch.zeros(n, 1, dtype=_F64), seg_len.cumsum(-1)], -1)
         # Rows shifted past each other: one searchsorted serves the whole batch.
-        self.shift = (torch.arange(n, dtype=_F64) * (float(self.total.max()) + look + 1.0))[:, None]
-        self.flat_cum = (self.cum + self.shift).reshape(-1).contiguous()
-        self.k = torch.zeros(n, dtype=torch.long)  # current segment
+        shift = (torch.arange(n, dtype=_F64) * (float(cum[:, -1].max()) + look + 1.0))[:, None]
         # The last segment of positive length of each row (lists are padded).
         idx = torch.arange(max(P - 1, 1)).expand(n, -1)
-        self.last_k = torch.where(self.seg_len > 0, idx, torch.zeros_like(idx)).max(-1).values
+        last_k = torch.where(seg_len > 0, idx, torch.zeros_like(idx)).max(-1).values
+        self.W, self.seg_len, self.cum = W.numpy(), seg_len.numpy(), cum.numpy()
+        self.total = self.cum[:, -1]
+        self.shift = shift.numpy()[:, 0]
+        self.flat_cum = (cum + shift).reshape(-1).numpy()
+        self.rows = np.arange(n)
+        self.k = np.zeros(n, dtype=np.int64)  # current segment
+        self.last_k = last_k.numpy()
         self.last_seg = max(P - 2, 0)
+        # Each segment's start, direction and squared length, once.
+        self.seg_a = self.W[:, :-1]
+        self.seg_ab = self.W[:, 1:] - self.W[:, :-1]
+        self.seg_l2 = (self.seg_ab * self.seg_ab).sum(-1)
 
-    def aim(self, est: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def aim(self, est: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Target point and whether it is the path's end, for estimates ``est`` (n, 2)."""
         W, rows, P = self.W, self.rows, self.P
         if P == 1:
-            return W[:, 0], torch.ones(len(rows), dtype=torch.bool)
+            return W[:, 0], np.ones(len(rows), dtype=bool)
         k, last_k = self.k, self.last_k
+        segs = (self.seg_a, self.seg_ab, self.seg_l2)
         # Project the estimate on the path (segments only move forward).
         for _ in range(P):
-            t, d_here = _project(W, rows, k, est)
-            ahead = torch.minimum(k + 1, last_k)
-            _, d_next = _project(W, rows, ahead, est)
+            t, d_here = _project(segs, rows, k, est)
+            ahead = np.minimum(k + 1, last_k)
+            _, d_next = _project(segs, rows, ahead, est)
             # Move on past a segment's end, or when the next segment is
             # nearer (a corner already cut).
             adv = (k < last_k) & ((t >= 1.0) | (d_next < d_here))
             if not adv.any():
                 break
-            k = k + adv.long()
+            k = k + adv
         self.k = k
         seg_len, cum, total = self.seg_len, self.cum, self.total
-        s_proj = cum[rows, k] + t.clamp(0.0, 1.0) * seg_len[rows, k]
+        s_proj = cum[rows, k] + np.clip(t, 0.0, 1.0) * seg_len[rows, k]
         # Aim at the path point lookahead_m ahead of the projection.
-        s_aim = torch.minimum(s_proj + self.look, total)
+        s_aim = np.minimum(s_proj + self.look, total)
         at_end = s_aim >= total - 1e-12
-        j = torch.searchsorted(self.flat_cum, (s_aim + self.shift[:, 0]).contiguous(), right=True)
-        j = (j - 1 - rows * P).clamp(0, self.last_seg)
+        j = np.searchsorted(self.flat_cum, s_aim + self.shift, side="right")
+        j = np.clip(j - 1 - rows * P, 0, self.last_seg)
         sl = seg_len[rows, j]
-        frac = torch.where(
-            sl > 0, (s_aim - cum[rows, j]) / sl.clamp_min(1e-300), torch.zeros_like(sl)
-        ).clamp(0.0, 1.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            frac = np.where(sl > 0, (s_aim - cum[rows, j]) / np.maximum(sl, 1e-300), 0.0)
+        frac = np.clip(frac, 0.0, 1.0)
         aim = W[rows, j] + frac[:, None] * (W[rows, j + 1] - W[rows, j])
-        return torch.where(at_end[:, None], W[:, -1], aim), at_end
+        return np.where(at_end[:, None], W[:, -1], aim), at_end
 
 
 def _fly(
@@ -242,63 +257,92 @@ def _fly(
 
     ``x`` (n, 2) is the start; ``noise`` is ``(process_std_m,
     observation_std_m, generator)`` (no noise when ``process_std_m == 0``).
+    Without noise the attractor's prediction is ``x + alpha dt l`` exactly
+    (its transition is the identity), computed in numpy like the pursuit;
+    with noise the Kalman filter fuses the fixes.
     """
     process_std_m, observation_std_m, gen = noise
+    x = x.numpy().copy()
     n = x.shape[0]
     alpha_dt = att.alpha * att.dt
-    est, cov = x.clone(), torch.zeros(2, 2, dtype=_F64)
-    done = torch.zeros(n, dtype=torch.bool)
-    hist: dict[str, list] = {"pos": [x.clone()], "est": [est.clone()], "vel": [], "cmd": []}
-    n_steps = torch.zeros(n, dtype=torch.long)
-    zero = torch.zeros(n, 1, dtype=_F64)
+    est, cov = x.copy(), torch.zeros(2, 2, dtype=_F64)
+    done = np.zeros(n, dtype=bool)
+    pos, ests, cmds = [x.copy()], [est.copy()], []
+    n_steps = np.zeros(n, dtype=np.int64)
     for _ in range(max_steps):
         aim, at_end = pursuit.aim(est)
         delta = aim - est
-        dist_t = torch.linalg.vector_norm(delta, dim=-1)
+        dist_t = _norm(delta)
         moving = (dist_t > 1e-9) & ~done
         if not moving.any():
             break
         # Full steps, except the one that lands on the end.
         arriving = at_end & (dist_t <= step)
-        length = torch.where(arriving, dist_t, torch.full_like(dist_t, step))
-        direction = delta / dist_t.clamp_min(1e-12)[:, None]
-        command = torch.where(
-            moving[:, None], direction * (length / alpha_dt)[:, None], torch.zeros_like(delta)
-        )
-        pred = att.predict(est, cov, command)
+        length = np.where(arriving, dist_t, step)
+        direction = delta / np.maximum(dist_t, 1e-12)[:, None]
+        command = np.where(moving[:, None], direction * (length / alpha_dt)[:, None], 0.0)
         if process_std_m > 0:
-            eps = torch.randn(n, 2, generator=gen, dtype=_F64) * process_std_m
-            x = x + alpha_dt * command + eps * moving[:, None]
-            z = x + torch.randn(n, 2, generator=gen, dtype=_F64) * observation_std_m
-            state, _ = att.update(pred.mean, pred.cov, z)
-            est = torch.where(moving[:, None], state.mean, est)
-            cov = state.cov
+            x, est, cov = _noisy_step(att, x, est, cov, command, moving, noise)
         else:
-            x = pred.mean
-            est = pred.mean
-        n_steps = n_steps + moving.long()
+            x = est + alpha_dt * command
+            est = x
+        n_steps = n_steps + moving
         done = done | (arriving & moving)
-        hist["pos"].append(x.clone())
-        hist["est"].append(est.clone())
-        hist["vel"].append(torch.cat([alpha_dt * command / att.dt, zero], -1))
-        hist["cmd"].append(torch.cat([command, zero], -1))
-    if hist["vel"]:
-        velocity, commands = torch.stack(hist["vel"], 1), torch.stack(hist["cmd"], 1)
+        pos.append(x.copy())
+        ests.append(est.copy())
+        cmds.append(command)
+    if cmds:
+        command3 = np.concatenate([np.stack(cmds, 1), np.zeros((n, len(cmds), 1))], -1)
+        commands = torch.from_numpy(command3)
+        velocity = torch.from_numpy(alpha_dt * command3 / att.dt)
     else:
         velocity = commands = torch.zeros(n, 0, 3, dtype=_F64)
-    positions, estimates = torch.stack(hist["pos"], 1), torch.stack(hist["est"], 1)
-    return Execution(positions, estimates, velocity, commands, n_steps)
+    positions, estimates = torch.from_numpy(np.stack(pos, 1)), torch.from_numpy(np.stack(ests, 1))
+    return Execution(positions, estimates, velocity, commands, torch.from_numpy(n_steps))
+
+
+def _noisy_step(att, x, est, cov, command, moving, noise):
+    """One noisy step: the flown position, the Kalman estimate from its fix, the covariance."""
+    process_std_m, observation_std_m, gen = noise
+    n = x.shape[0]
+    cmd = torch.from_numpy(command)
+    pred = att.predict(torch.from_numpy(est), cov, cmd)
+    eps = torch.randn(n, 2, generator=gen, dtype=_F64) * process_std_m
+    x_t = torch.from_numpy(x) + att.alpha * att.dt * cmd + eps * torch.from_numpy(moving)[:, None]
+    z = x_t + torch.randn(n, 2, generator=gen, dtype=_F64) * observation_std_m
+    state, _ = att.update(pred.mean, pred.cov, z)
+    est = np.where(moving[:, None], state.mean.numpy(), est)
+    return x_t.numpy(), est, state.cov
 
 
 def _project(
-    W: torch.Tensor, rows: torch.Tensor, k: torch.Tensor, p: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Projection parameter and distance of points ``p`` (n, 2) on segments ``k`` of ``W``."""
-    a, ab = W[rows, k], W[rows, k + 1] - W[rows, k]
-    L2 = (ab * ab).sum(-1)
-    t = torch.where(L2 > 0, ((p - a) * ab).sum(-1) / L2.clamp_min(1e-300), torch.ones_like(L2))
-    foot = a + t.clamp(0.0, 1.0)[:, None] * ab
-    return t, torch.linalg.vector_norm(p - foot, dim=-1)
+    segs: tuple[np.ndarray, np.ndarray, np.ndarray],
+    rows: np.ndarray,
+    k: np.ndarray,
+    p: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Projection parameter and distance of points ``p`` (n, 2) on segments ``k``.
+
+    ``segs`` holds each segment's start, direction ``b - a`` and squared
+    length, shaped (n, P - 1, 2), (n, P - 1, 2) and (n, P - 1).
+    """
+    seg_a, seg_ab, seg_l2 = segs
+    a, ab, L2 = seg_a[rows, k], seg_ab[rows, k], seg_l2[rows, k]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(L2 > 0, ((p - a) * ab).sum(-1) / np.maximum(L2, 1e-300), 1.0)
+    foot = a + np.clip(t, 0.0, 1.0)[:, None] * ab
+    return t, _norm(p - foot)
+
+
+def _norm(d: np.ndarray) -> np.ndarray:
+    """Euclidean norm over the last axis, rounded as torch rounds it.
+
+    torch's kernel fuses the multiply-adds, so ``sqrt((d * d).sum(-1))``
+    differs from it in the last bit for about 8% of vectors; one torch call on
+    a shared buffer keeps the flown paths equal to those of the torch pursuit
+    (and the seeded flights unchanged).
+    """
+    return torch.linalg.vector_norm(torch.from_numpy(d), dim=-1).numpy()
 
 
 def _as_waypoints(path: Any) -> tuple[torch.Tensor, bool]:
