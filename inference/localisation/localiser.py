@@ -125,8 +125,8 @@ class JammerLocaliser(_TrackerUpdates, _Regeneration, _Dynamics, _PhysicalTraces
         (docs/design.md, "Active sensing"). 0 gives the isotropic walk alone,
         draw for draw.
     constraint_move_prob : float
-        Per-step probability that a particle of a static gated tracker
-        proposes a fresh centre from the constraint of its jammed points and
+        Probability, on every other Metropolis sweep, that a particle of a
+        static gated tracker proposes a fresh centre from the constraint of its jammed points and
         boundary contacts (the regeneration proposal, as an independence
         Metropolis-Hastings move; needs ``regenerate``). It reaches the whole
         arc in one step. 0 leaves the other moves' draws as without it.

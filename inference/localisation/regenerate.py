@@ -479,3 +479,21 @@ class _Regeneration:
                 torch.isfinite(log_q_new), log_q_old - log_q_new, -math.inf)
 
         return propose
+
+    def _constraint_step(self, propose_c, sweep: int, xy: Tensor, r: Tensor, r_new: Tensor,
+                         xy_new: Tensor) -> tuple[Tensor, Tensor]:
+        """Put this sweep's constraint draws into ``xy_new``; return who took one, log ratio.
+
+        On every other sweep only: the draws and densities cost about as much
+        as the rest of a sweep, and alternate sweeps reach the arc about as
+        often (a fixed schedule keeps each sweep a valid kernel).
+        """
+        n = xy.shape[0]
+        indep = torch.zeros(n, dtype=torch.bool)
+        q_term = torch.zeros(n, dtype=DTYPE)
+        if propose_c is None or sweep % 2:
+            return indep, q_term
+        indep = torch.rand(n, generator=self._gen, dtype=DTYPE) < self.constraint_move_prob
+        if bool(indep.any()):
+            xy_new[indep], q_term[indep] = propose_c(xy[indep], r[indep], r_new[indep])
+        return indep, q_term

@@ -366,9 +366,10 @@ class _TrackerUpdates:
         about the centroid of the jammed observations (angle scale drawn the
         same way), with probability ``mirror_move_prob`` its reflection
         across one of the data's mirror axes (a deterministic involution with
-        unit Jacobian), or, with probability ``constraint_move_prob``, a
-        fresh centre from the constraint of its jammed points and contacts
-        (an independence proposal, corrected by its density ratio). The
+        unit Jacobian), or, with probability ``constraint_move_prob`` on
+        every other sweep (the first, third, ...), a fresh centre from the
+        constraint of its jammed points and contacts (an independence
+        proposal, corrected by its density ratio). The
         pivot, the axes and the constraint come from the data and the
         population before the sweep, fixed during it, so every sweep leaves
         the posterior invariant. The rotation and the constraint draw move a
@@ -402,18 +403,13 @@ class _TrackerUpdates:
         arc_scale = tr.arc_scale
         propose_c = self._constraint_proposal(k, tr)
         accepted = 0.0
-        for _ in range(n_sweeps):
+        for sweep in range(n_sweeps):
             xy_new, mult, mirror, rot = self._propose_position(xy, scale, arc_scale, pivot, lines)
             r_new, r_term = m.radius_prior.propose(r, g, self.discrete_move_prob)
             p_new, p_term = m.power_prior.propose(p, g, self.discrete_move_prob)
-            indep = torch.zeros(n, dtype=torch.bool)
-            q_term = torch.zeros(n, dtype=DTYPE)
-            if propose_c is not None:
-                indep = torch.rand(n, generator=g, dtype=DTYPE) < self.constraint_move_prob
-                if bool(indep.any()):
-                    xy_new[indep], q_term[indep] = propose_c(xy[indep], r[indep], r_new[indep])
-                    mirror &= ~indep
-                    rot &= ~indep
+            indep, q_term = self._constraint_step(propose_c, sweep, xy, r, r_new, xy_new)
+            mirror &= ~indep
+            rot &= ~indep
             xy_new, vel_new, vel_term = _velocity_step(walk_v, xy_new, vel, scale * mult, mirror)
             lp_new = m.log_prior_position(xy_new)
             ll_new = self._loglik(tr, xy_new, r_new, p_new, vel_new, *data)
