@@ -15,6 +15,9 @@ per-point table (the suite's checked figures) and the missed checks, like
 ``benchmarks/bench_evaluate.py``. Outputs stay in ``out/bench/worlds``. A
 world whose ``gdbn generate`` or ``gdbn train`` fails is reported with its
 error (``worlds_not_flown``) and its points are left out; the others fly.
+``--worlds moving,switching`` trains and flies only the worlds named. Every
+point flies the scenario seeds it has in the full suite, whichever worlds
+are left out.
 
 ``python -m benchmarks.bench_worlds --quick`` proves the wiring: K = 30
 missions per world (150 for the physical world, whose signal dictionary
@@ -32,7 +35,7 @@ import time
 import tomllib
 from pathlib import Path
 
-from gdbn.inference.evaluation_suite import SUITE_DIR
+from gdbn.inference.evaluation_suite import SEED_STRIDE, SUITE_DIR
 
 OUT = Path("out/bench/worlds")
 QUICK_MISSIONS = 30
@@ -88,12 +91,19 @@ def _derived_suite(suite: dict, root: Path, quick: bool, rl: dict[str, dict[str,
                    failed: set[str], seeds: int | None = None) -> Path:
     """Write the suite actually flown: absolute world paths, quick sizes, the RL bundles.
 
-    The points of a world in ``failed`` (no model) are left out, with their
-    checks and the episode if it was one of them.
+    The points of a world in ``failed`` (no model, or not asked for) are left
+    out, with their checks and the episode if it was one of them. Every point
+    keeps the scenario seeds it has in the full suite (``seed_base + 1000 k +
+    i`` for its index ``k`` there), written out, so leaving a world out does
+    not move the others' seeds.
     """
     import tomli_w
 
     data = json.loads(json.dumps(suite))  # a deep copy
+    n_seeds = seeds or (2 if quick else int(data["seeds_per_point"]))
+    base = int(data.get("seed_base", 1_000_000))
+    for k, point in enumerate(data["points"]):
+        point.setdefault("seeds", [base + SEED_STRIDE * k + i for i in range(n_seeds)])
     data["points"] = [p for p in data["points"] if Path(p["world"]).stem not in failed]
     kept = {p["name"] for p in data["points"]}
     if data.get("episode", {}).get("point") not in kept:
@@ -151,8 +161,13 @@ def _train(world: str, path: Path, root: Path, missions: int, rl_timesteps: int)
     return out
 
 
-def run(quick: bool = False, rl_timesteps: int = 0, seeds: int | None = None) -> dict:
-    """Train every world's model, fly the worlds suite, return its table and missed checks."""
+def run(quick: bool = False, rl_timesteps: int = 0, seeds: int | None = None,
+        worlds: list[str] | None = None) -> dict:
+    """Train every world's model, fly the worlds suite, return its table and missed checks.
+
+    ``worlds`` names the worlds to train and fly (default: all); the others
+    are reported in ``worlds_not_flown`` as not requested.
+    """
     suite = tomllib.loads(SUITE.read_text(encoding="utf-8"))
     missions = QUICK_MISSIONS if quick else 1000
     root = OUT / ("quick" if quick else "full")
@@ -160,6 +175,9 @@ def run(quick: bool = False, rl_timesteps: int = 0, seeds: int | None = None) ->
     root.mkdir(parents=True)
     trained: dict[str, dict] = {}
     for world, path in _worlds(suite).items():
+        if worlds is not None and world not in worlds:
+            trained[world] = {"error": "not requested (--worlds)", "rl": {}}
+            continue
         try:
             k = QUICK_MISSIONS_BY_WORLD.get(world, missions) if quick else missions
             trained[world] = _train(world, path, root, k, rl_timesteps)
@@ -217,10 +235,20 @@ def main(argv: list[str] | None = None) -> int:
                         help="train PPO and DQN per world with this budget (0: no RL columns)")
     parser.add_argument("--seeds", type=int, default=None,
                         help="seeds per point (default: the suite's 20); a smaller run is stated")
+    parser.add_argument("--worlds", default=None,
+                        help="comma-separated worlds to fly (default: every world of the suite)")
     args = parser.parse_args(argv)
     if args.seeds is not None and not 1 <= args.seeds <= suite_seeds():
         parser.error(f"--seeds: expected 1..{suite_seeds()}, got {args.seeds}")
-    print(json.dumps(run(args.quick, args.rl_timesteps, args.seeds), indent=2))
+    worlds = None
+    if args.worlds is not None:
+        known = list(_worlds(tomllib.loads(SUITE.read_text(encoding="utf-8"))))
+        worlds = [w.strip() for w in args.worlds.split(",") if w.strip()]
+        unknown = sorted(set(worlds) - set(known))
+        if not worlds or unknown:
+            parser.error(f"--worlds: expected names among {', '.join(known)}; "
+                         f"got {args.worlds!r}")
+    print(json.dumps(run(args.quick, args.rl_timesteps, args.seeds, worlds), indent=2))
     return 0
 
 

@@ -398,3 +398,35 @@ def test_the_benchmark_s_suite_leaves_out_the_worlds_it_could_not_train(tmp_path
     assert derived.policies[-2:] == ["ppo", "dqn"] and set(derived.rl_points) == {"moving"}
     no_rl = load_suite(_derived_suite(suite, tmp_path, False, {"moving": {}}, failed=set()))
     assert "ppo" not in no_rl.policies and no_rl.seeds_per_point == 20
+
+
+def test_leaving_a_world_out_keeps_the_other_points_seeds(tmp_path):
+    import tomllib
+
+    from benchmarks.bench_worlds import SUITE, _derived_suite
+    from gdbn.inference.evaluation_suite import plan_tasks
+
+    suite = tomllib.loads(SUITE.read_text())
+
+    def seeds(failed):
+        root = tmp_path / str(len(failed))
+        root.mkdir()
+        path = _derived_suite(suite, root, False, {}, failed, seeds=3)
+        tasks = plan_tasks(load_suite(path))
+        return {(t["point"], t["seed_index"]): t["scenario_seed"] for t in tasks}
+
+    full, without = seeds(set()), seeds({"physical", "switching"})
+    assert full[("moving", 0)] == suite["seed_base"] + 1000 * 1  # the suite's own rule
+    assert without and all(full[key] == seed for key, seed in without.items())
+    assert {point for point, _ in without} == {p for p, _ in full} - {
+        "physical", "physical-free", "switching", "switching-free"}
+
+
+@pytest.mark.parametrize("arg", ["", "moving,nowhere", ","])
+def test_the_benchmark_refuses_unknown_worlds(arg, capsys):
+    from benchmarks.bench_worlds import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--worlds", arg])
+    assert exc.value.code == 2
+    assert "--worlds: expected names among physical, moving" in capsys.readouterr().err
