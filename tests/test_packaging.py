@@ -1,5 +1,8 @@
+import posixpath
+import shutil
 import subprocess
 import sys
+import tomllib
 import zipfile
 from pathlib import Path
 
@@ -10,6 +13,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.mark.slow
 def test_wheel_holds_only_the_gdbn_package(tmp_path):
+    # setuptools builds in ROOT/build and keeps what an earlier build left
+    # there (a file since moved would still ship): start from none
+    shutil.rmtree(ROOT / "build", ignore_errors=True)
     subprocess.run(
         [sys.executable, "-m", "pip", "wheel", str(ROOT), "--no-deps", "--no-build-isolation",
          "-q", "-w", str(tmp_path)],
@@ -25,6 +31,11 @@ def test_wheel_holds_only_the_gdbn_package(tmp_path):
     assert not any(n.startswith(("models/", "inference/", "datasets/", "tests/")) for n in names)
     # the built-in evaluation suites travel with the package (gdbn evaluate --suite paper)
     assert {"gdbn/inference/suites/paper.toml", "gdbn/inference/suites/smoke.toml"} <= set(names)
+    # and the world files the worlds suite names, at the paths it names them by
+    suite = tomllib.loads((ROOT / "inference" / "suites" / "worlds.toml").read_text())
+    for point in suite["points"]:
+        path = posixpath.normpath(posixpath.join("gdbn/inference/suites", point["world"]))
+        assert path in names, point["world"]
 
 
 def test_subpackages_import_as_gdbn_namespaces():
