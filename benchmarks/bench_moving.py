@@ -29,6 +29,8 @@ Figures (20 seeds, model below, 1000 particles; docs/design.md, "Moving and
 switching jammers"): before the joint position-velocity regeneration 11 of
 21 encountered jammers missed, 0.6 spurious per flight, RMSE 47 m,
 reduction 0.85, time ratio 1.01; after it 6 of 21, 0.3, 24 m, 0.88, 1.03.
+With the worlds benchmark's 1000-mission moving-world model: 9 of 21, 0.45,
+20.9 m, 0.877, 1.015.
 
 Needs a model of the moving world::
 
