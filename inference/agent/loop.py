@@ -28,7 +28,7 @@ import numpy as np
 
 from gdbn.inference.agent.belief import detect, localise
 from gdbn.inference.agent.legs import plan_leg, refill
-from gdbn.inference.agent.planning import note_visits, select_plan, set_goal
+from gdbn.inference.agent.planning import defer_blocked_goal, note_visits, select_plan, set_goal
 from gdbn.inference.agent.state import (
     AgentState,
     Belief,
@@ -116,6 +116,9 @@ def plan_on_triggers(
     if belief.jammed_now and not state.watchdog.straight_only:
         if belief.localiser.flush():
             belief.version += 1
+        if defer_blocked_goal(state, mission):  # a moving jammer sits on the goal
+            set_goal(state, mission, settings)
+            return "plan"
         plan_leg(state, mission, settings)
         plans.planned_version = belief.version
         return "leg"

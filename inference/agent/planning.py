@@ -5,7 +5,9 @@ This module owns the region order of a flight: Dictionary 1 picks
 prefix (:func:`select_plan`), with the expected detour round every jammer
 estimate as an extra edge cost (:func:`edge_extra_cost`); the goal of the
 next leg (:func:`set_goal`, which starts its watchdog afresh and plans its
-path); and the bookkeeping of visited targets (:func:`note_visits`).
+path; a target a moving jammer will cover when the UAV gets there waits
+behind one that is clear, :func:`blocked_targets`); and the bookkeeping of
+visited targets (:func:`note_visits`).
 """
 
 from __future__ import annotations
@@ -16,9 +18,11 @@ import numpy as np
 
 from gdbn.inference.agent.geometry import _segment_distance
 from gdbn.inference.agent.legs import plan_leg
+from gdbn.inference.agent.pricing import watts_per_metre_inside
 from gdbn.inference.agent.state import AgentState, Mission, PlanState, Settings, Watchdog
 
-__all__ = ["edge_extra_cost", "note_visits", "select_plan", "set_goal"]
+__all__ = ["blocked_targets", "defer_blocked", "defer_blocked_goal", "edge_extra_cost",
+           "note_visits", "select_plan", "set_goal"]
 
 
 def select_plan(state: AgentState, mission: Mission, settings: Settings) -> None:
@@ -86,10 +90,126 @@ def edge_extra_cost(estimates: list[dict], points: np.ndarray) -> np.ndarray | N
     return extra
 
 
+def blocked_targets(
+    estimates: list[dict], position: np.ndarray, targets: np.ndarray, mission: Mission,
+) -> np.ndarray:
+    """Price (m) of visiting each target now, inside the disks moving jammers will have there.
+
+    For every estimate with a velocity (``velocity_mps``; a fixed jammer
+    never covers a target: missions keep them clear) the centre is carried
+    forward by theta*'s velocity to the UAV's arrival, ``|target - position|``
+    at the UAV's speed. A target within the disk grown by twice the
+    estimate's spread and two steps (the margin of the leg's threats) at
+    ``d`` from the centre costs the ``2 (reach - d)`` metres in and out, each
+    priced by objective (5): the interference of
+    :func:`~gdbn.inference.agent.pricing.watts_per_metre_inside` times
+    ``metres_per_watt``. (The legs' pricing adds constraint (5d)'s cost per
+    metre inside; a visit inside a disk cannot avoid it, and with it any
+    detour up to kilometres would pay, so the tour weighs objective (5) alone.)
+
+    Parameters
+    ----------
+    estimates : list of dict
+        The localiser's estimates (``position``, ``radius_m``, ``power_w``,
+        ``position_cov``, and ``velocity_mps`` for a moving jammer).
+    position : ndarray of shape (2,)
+        The UAV's position.
+    targets : ndarray of shape (M, 2)
+    mission : Mission
+        The UAV's speed and step, and the price of a watt.
+
+    Returns
+    -------
+    ndarray of shape (M,)
+        Metres-equivalent; 0 for a target no moving jammer covers.
+    """
+    targets = np.asarray(targets, dtype=np.float64).reshape(-1, 2)
+    price = np.zeros(len(targets))
+    arrive_s = np.hypot(*(targets - position).T) / float(mission.known.uav.speed_mps)
+    for e in estimates:
+        if e.get("velocity_mps") is None:
+            continue
+        centre = np.asarray(e["position"]) + np.outer(arrive_s, e["velocity_mps"])
+        spread = math.sqrt(max(np.trace(np.asarray(e["position_cov"])), 0.0))
+        reach = float(e["radius_m"]) + 2.0 * spread + 2.0 * mission.step_m
+        inside_m = 2.0 * np.clip(reach - np.hypot(*(targets - centre).T), 0.0, None)
+        price += inside_m * watts_per_metre_inside(e, mission) * mission.metres_per_watt
+    return price
+
+
+def defer_blocked(
+    plan: list[int], price: dict[int, float], xy: np.ndarray, start: np.ndarray,
+    home: np.ndarray,
+) -> list[int]:
+    """Start ``plan`` with a clear target when waiting costs less than flying in now.
+
+    When the first target has a price (a moving jammer will cover it), every
+    clear target is tried as the next goal, the targets that preceded it each
+    re-inserted where it lengthens the rest of the tour least (cheapest
+    insertion, straight legs from ``start`` back to ``home``). The shortest
+    such tour is kept if it is longer than the plan's by less than the first
+    target's price; otherwise the plan comes back unchanged.
+
+    Parameters
+    ----------
+    plan : list of int
+        Target indices in visiting order.
+    price : dict
+        Target index -> price (m) of visiting it now (0: clear).
+    xy : ndarray of shape (N, 2)
+        Every target's position (indexed by the plan's entries).
+    start, home : ndarray of shape (2,)
+        Where the UAV is and where the tour ends.
+    """
+    def length(order):
+        pts = [start] + [xy[u] for u in order] + [home]
+        return sum(math.dist(p, q) for p, q in zip(pts[:-1], pts[1:], strict=True))
+
+    if len(plan) < 2 or price.get(plan[0], 0.0) <= 0.0:
+        return list(plan)
+    best, best_len = list(plan), length(plan) + price[plan[0]]
+    for c, head in enumerate(plan):
+        if price.get(head, 0.0) > 0.0:
+            continue
+        order = [head, *plan[c + 1:]]
+        for t in plan[:c]:
+            stops = [xy[u] for u in order] + [home]
+            extra = [math.dist(stops[k], xy[t]) + math.dist(xy[t], stops[k + 1])
+                     - math.dist(stops[k], stops[k + 1]) for k in range(len(order))]
+            order.insert(int(np.argmin(extra)) + 1, t)
+        if length(order) < best_len:
+            best, best_len = order, length(order)
+    return best
+
+
+def defer_blocked_goal(state: AgentState, mission: Mission) -> bool:
+    """Let a target a moving jammer will cover wait behind a clear one; True if the plan changed.
+
+    Only in a world whose jammers move (``mission.jammer_prior``); elsewhere
+    nothing is read (:func:`blocked_targets`, :func:`defer_blocked`).
+    """
+    plans, belief = state.plan, state.belief
+    prior = mission.jammer_prior
+    if len(plans.plan) < 2 or prior is None or not prior.moving:
+        return False
+    price = blocked_targets(belief.localiser.estimates(), belief.position,
+                            mission.targets[plans.plan], mission)
+    order = defer_blocked(plans.plan, dict(zip(plans.plan, price.tolist(), strict=True)),
+                          mission.targets, belief.position, mission.home)
+    changed = order != plans.plan
+    plans.plan = order
+    return changed
+
+
 def set_goal(state: AgentState, mission: Mission, settings: Settings) -> None:
-    """Make the plan's first target (home when none is left) the goal and plan its leg."""
+    """Make the plan's first target (home when none is left) the goal and plan its leg.
+
+    A first target that a moving jammer will cover on arrival waits behind a
+    clear one when that costs less (:func:`defer_blocked_goal`).
+    """
     state.watchdog = Watchdog(best_goal_step=state.belief.step)
     plans = state.plan
+    defer_blocked_goal(state, mission)
     if plans.plan:
         plans.goal_target = plans.plan[0]
         plans.goal = mission.targets[plans.goal_target]

@@ -20,12 +20,20 @@ from gdbn.inference.agent.physical import score_physical
 from gdbn.inference.agent.state import Belief, Mission, Settings
 from gdbn.models.motion import merge_particle_cells, path_risk
 
-__all__ = ["score"]
+__all__ = ["score", "watts_per_metre_inside"]
 
 
 UNEXPLAINED_KEEP = 64  # unexplained jammed samples remembered (inside_mass_min)
 # how far (m) an arc may stray past the area edge and still be flown (the UAV is held there)
 AREA_TOL_M = 0.5
+
+
+def watts_per_metre_inside(est: dict, mission: Mission) -> float:
+    """Interference (W) objective (5) sums over one metre flown inside an estimated disk.
+
+    ``power_w / altitude^2`` per step of ``step_m`` metres.
+    """
+    return float(est["power_w"]) / (mission.altitude_m**2) / mission.step_m
 
 
 def score(
@@ -73,10 +81,10 @@ def score(
         w = torch.softmax(logw, 0)
         if k in grown:
             parts = {**parts, "radius_m": grown[k]}
-        watts_per_m = float(est["power_w"]) / (mission.altitude_m**2) / mission.step_m
         # objective (5) prices the interference; constraint (5d) forbids the
         # disk itself (the SINR there is below Gamma_min), priced per metre
-        per_m = watts_per_m * mission.metres_per_watt + settings.violation_cost_m
+        per_m = (watts_per_metre_inside(est, mission) * mission.metres_per_watt
+                 + settings.violation_cost_m)
         if settings.exit_m is None:
             # open loop: every chord is flown to its end
             risk = path_risk(padded, parts["jammer_xy"], w, parts["radius_m"])
