@@ -105,7 +105,8 @@ def blocked_targets(
     :func:`~gdbn.inference.agent.pricing.watts_per_metre_inside` times
     ``metres_per_watt``. (The legs' pricing adds constraint (5d)'s cost per
     metre inside; a visit inside a disk cannot avoid it, and with it any
-    detour up to kilometres would pay, so the tour weighs objective (5) alone.)
+    detour up to kilometres would pay, so the tour weighs objective (5) alone;
+    docs/design.md, "Moving and switching jammers".)
 
     Parameters
     ----------
