@@ -91,11 +91,15 @@ def threats(
     out = []
     for est in belief.localiser.estimates():
         c = np.asarray(est["position"], dtype=np.float64)
-        spread = math.sqrt(max(np.trace(np.asarray(est["position_cov"])), 0.0))
-        reach = float(est["radius_m"]) + 2.0 * spread + 2.0 * step_m
-        if _segment_distance(c, pos, goal) <= reach:
+        if _segment_distance(c, pos, goal) <= threat_reach_m(est, step_m):
             out.append((int(est["tracker"]), est))
     return out
+
+
+def threat_reach_m(est: dict, step_m: float) -> float:
+    """Radius of an estimate's disk grown by twice its spread and two steps: its threat margin."""
+    spread = math.sqrt(max(np.trace(np.asarray(est["position_cov"])), 0.0))
+    return float(est["radius_m"]) + 2.0 * spread + 2.0 * step_m
 
 
 def refill(leg: LegState, pos: np.ndarray, goal: np.ndarray, mission: Mission) -> None:

@@ -117,7 +117,7 @@ def plan_on_triggers(
         if belief.localiser.flush():
             belief.version += 1
         if defer_blocked_goal(state, mission):  # a moving jammer sits on the goal
-            set_goal(state, mission, settings)
+            set_goal(state, mission, settings, defer=False)
             return "plan"
         plan_leg(state, mission, settings)
         plans.planned_version = belief.version

@@ -16,8 +16,8 @@ import math
 
 import numpy as np
 
-from gdbn.inference.agent.geometry import _segment_distance
-from gdbn.inference.agent.legs import plan_leg
+from gdbn.inference.agent.geometry import _polyline_length, _segment_distance
+from gdbn.inference.agent.legs import plan_leg, threat_reach_m
 from gdbn.inference.agent.pricing import watts_per_metre_inside
 from gdbn.inference.agent.state import AgentState, Mission, PlanState, Settings, Watchdog
 
@@ -131,8 +131,7 @@ def blocked_targets(
         if e.get("velocity_mps") is None:
             continue
         centre = np.asarray(e["position"]) + np.outer(arrive_s, e["velocity_mps"])
-        spread = math.sqrt(max(np.trace(np.asarray(e["position_cov"])), 0.0))
-        reach = float(e["radius_m"]) + 2.0 * spread + 2.0 * mission.step_m
+        reach = threat_reach_m(e, mission.step_m)
         inside_m = 2.0 * np.clip(reach - np.hypot(*(targets - centre).T), 0.0, None)
         price += inside_m * watts_per_metre_inside(e, mission) * mission.metres_per_watt
     return price
@@ -163,8 +162,7 @@ def defer_blocked(
         Where the UAV is and where the tour ends.
     """
     def length(order):
-        pts = [start] + [xy[u] for u in order] + [home]
-        return sum(math.dist(p, q) for p, q in zip(pts[:-1], pts[1:], strict=True))
+        return _polyline_length(np.vstack([start, xy[order], home]))
 
     if len(plan) < 2 or price.get(plan[0], 0.0) <= 0.0:
         return list(plan)
@@ -178,8 +176,9 @@ def defer_blocked(
             extra = [math.dist(stops[k], xy[t]) + math.dist(xy[t], stops[k + 1])
                      - math.dist(stops[k], stops[k + 1]) for k in range(len(order))]
             order.insert(int(np.argmin(extra)) + 1, t)
-        if length(order) < best_len:
-            best, best_len = order, length(order)
+        order_len = length(order)
+        if order_len < best_len:
+            best, best_len = order, order_len
     return best
 
 
@@ -202,15 +201,17 @@ def defer_blocked_goal(state: AgentState, mission: Mission) -> bool:
     return changed
 
 
-def set_goal(state: AgentState, mission: Mission, settings: Settings) -> None:
+def set_goal(state: AgentState, mission: Mission, settings: Settings, defer: bool = True) -> None:
     """Make the plan's first target (home when none is left) the goal and plan its leg.
 
     A first target that a moving jammer will cover on arrival waits behind a
-    clear one when that costs less (:func:`defer_blocked_goal`).
+    clear one when that costs less (:func:`defer_blocked_goal`; ``defer``
+    False: the caller has just done so).
     """
     state.watchdog = Watchdog(best_goal_step=state.belief.step)
     plans = state.plan
-    defer_blocked_goal(state, mission)
+    if defer:
+        defer_blocked_goal(state, mission)
     if plans.plan:
         plans.goal_target = plans.plan[0]
         plans.goal = mission.targets[plans.goal_target]
