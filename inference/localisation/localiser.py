@@ -126,9 +126,9 @@ class JammerLocaliser(_TrackerUpdates, _Regeneration, _Dynamics, _PhysicalTraces
         draw for draw.
     constraint_move_prob : float
         Probability, on every other Metropolis sweep, that a particle of a
-        static gated tracker proposes a fresh centre from the constraint of its jammed points and
-        boundary contacts (the regeneration proposal, as an independence
-        Metropolis-Hastings move; needs ``regenerate``). It reaches the whole
+        static gated tracker proposes a fresh centre from the constraint of
+        its jammed points and boundary contacts (the regeneration proposal,
+        as an independence Metropolis-Hastings move; needs ``regenerate``). It reaches the whole
         arc in one step. 0 leaves the other moves' draws as without it.
     spawn_min_weight : float
         A jammed observation is explained by a tracker when at least this
